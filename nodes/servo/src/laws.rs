@@ -1,0 +1,163 @@
+//! The servo laws themselves. Each law keeps its gains (public, changeable while running) and
+//! its internal state (private, handed over on a swap between laws of one kind).
+
+use serde::{Deserialize, Serialize};
+
+use crate::{ComponentMode, Observation, ServoError, Targets, check_non_negative, check_positive};
+
+/// Proportional-integral law on the strain rate of each stress-controlled component:
+/// `eps_dot = kp * e + ki * integral(e dt)`, `e = target - measured` (compression positive),
+/// clamped to `|eps_dot| <= max_rate` with conditional integration (no wind-up while clamped).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProportionalIntegral {
+    /// Proportional gain, 1/(stress * time).
+    pub kp: f64,
+    /// Integral gain, 1/(stress * time^2).
+    pub ki: f64,
+    /// Cap on the commanded strain rate of a stress-controlled component, 1/time.
+    pub max_rate: f64,
+    integral: [f64; 3],
+}
+
+impl ProportionalIntegral {
+    /// A law with explicit gains; `max_rate` may be `f64::INFINITY`.
+    pub fn new(kp: f64, ki: f64, max_rate: f64) -> Result<Self, ServoError> {
+        check_non_negative("kp", kp)?;
+        check_non_negative("ki", ki)?;
+        if !(max_rate > 0.0) {
+            return Err(ServoError::InvalidParameter {
+                field: "max_rate",
+                value: max_rate,
+                allowed: "> 0 (may be infinite)",
+            });
+        }
+        Ok(Self {
+            kp,
+            ki,
+            max_rate,
+            integral: [0.0; 3],
+        })
+    }
+
+    /// Gains for a plant `d sigma/dt = modulus * eps_dot` that make the closed loop critically
+    /// damped with time constant `relax_time`: `kp = 1/(M tau)`, `ki = 1/(4 M tau^2)`.
+    pub fn tuned(modulus: f64, relax_time: f64) -> Result<Self, ServoError> {
+        let m = check_positive("modulus", modulus)?;
+        let tau = check_positive("relax_time", relax_time)?;
+        Self::new(1.0 / (m * tau), 1.0 / (4.0 * m * tau * tau), f64::INFINITY)
+    }
+
+    pub(crate) fn command(&mut self, targets: &Targets, obs: &Observation) -> [f64; 3] {
+        let mut out = [0.0; 3];
+        for (k, mode) in targets.modes.iter().enumerate() {
+            match *mode {
+                ComponentMode::StrainRate(rate) => {
+                    self.integral[k] = 0.0;
+                    out[k] = rate;
+                }
+                ComponentMode::Stress(target) => {
+                    let e = target - obs.stress[k];
+                    let integral = self.integral[k] + e * obs.period;
+                    let u = self.kp * e + self.ki * integral;
+                    if u.abs() > self.max_rate {
+                        out[k] = self.max_rate.copysign(u);
+                    } else {
+                        self.integral[k] = integral;
+                        out[k] = u;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    pub(crate) fn reset(&mut self) {
+        self.integral = [0.0; 3];
+    }
+
+    pub(crate) fn take_state(&mut self, old: &Self) {
+        self.integral = old.integral;
+    }
+
+    /// Integral of the stress error of each component, stress * time.
+    pub fn integral(&self) -> [f64; 3] {
+        self.integral
+    }
+}
+
+/// Parrinello-Rahman-style cell: the strain rate of each stress-controlled component is the
+/// velocity of a cell "piston" of mass `mass` driven by the stress error and damped by
+/// `damping`: `mass * d(eps_dot)/dt = e - damping * eps_dot` (integrated semi-implicitly),
+/// clamped to `|eps_dot| <= max_rate`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParrinelloRahman {
+    /// Cell mass, stress * time^2.
+    pub mass: f64,
+    /// Cell damping, stress * time.
+    pub damping: f64,
+    /// Cap on the commanded strain rate of a stress-controlled component, 1/time.
+    pub max_rate: f64,
+    rate: [f64; 3],
+}
+
+impl ParrinelloRahman {
+    /// A cell with explicit mass and damping; `max_rate` may be `f64::INFINITY`.
+    pub fn new(mass: f64, damping: f64, max_rate: f64) -> Result<Self, ServoError> {
+        check_positive("mass", mass)?;
+        check_non_negative("damping", damping)?;
+        if !(max_rate > 0.0) {
+            return Err(ServoError::InvalidParameter {
+                field: "max_rate",
+                value: max_rate,
+                allowed: "> 0 (may be infinite)",
+            });
+        }
+        Ok(Self {
+            mass,
+            damping,
+            max_rate,
+            rate: [0.0; 3],
+        })
+    }
+
+    /// Mass and damping that make a plant `d sigma/dt = modulus * eps_dot` a critically damped
+    /// oscillator of period scale `relax_time`: `mass = M tau^2`, `damping = 2 M tau`.
+    pub fn tuned(modulus: f64, relax_time: f64) -> Result<Self, ServoError> {
+        let m = check_positive("modulus", modulus)?;
+        let tau = check_positive("relax_time", relax_time)?;
+        Self::new(m * tau * tau, 2.0 * m * tau, f64::INFINITY)
+    }
+
+    pub(crate) fn command(&mut self, targets: &Targets, obs: &Observation) -> [f64; 3] {
+        let mut out = [0.0; 3];
+        for (k, mode) in targets.modes.iter().enumerate() {
+            match *mode {
+                ComponentMode::StrainRate(rate) => {
+                    self.rate[k] = rate;
+                    out[k] = rate;
+                }
+                ComponentMode::Stress(target) => {
+                    let e = target - obs.stress[k];
+                    let h = obs.period / self.mass;
+                    let r = (self.rate[k] + h * e) / (1.0 + h * self.damping);
+                    self.rate[k] = r.clamp(-self.max_rate, self.max_rate);
+                    out[k] = self.rate[k];
+                }
+            }
+        }
+        out
+    }
+
+    pub(crate) fn reset(&mut self) {
+        self.rate = [0.0; 3];
+    }
+
+    pub(crate) fn take_state(&mut self, old: &Self) {
+        self.rate = old.rate;
+    }
+
+    /// Current cell strain rate of each component, 1/time.
+    pub fn rate(&self) -> [f64; 3] {
+        self.rate
+    }
+}

@@ -1,0 +1,447 @@
+//! The time step, as a pipeline of named stages over a state owned by the caller.
+//!
+//! [`Engine::step`] advances a [`SimState`] by one time step `dt` under a velocity gradient
+//! `L` chosen by the caller (the servo's output):
+//!
+//! 1. **integration, first half** — `v' += dt/2 (F/m - L v')`, `omega += dt/2 T/I`;
+//!    the cell `H <- exp(L dt) H`; drift `s += dt H_mid^-1 v'`;
+//! 2. **neighbour search** — rebuild the Verlet list if the rigorous skin test fails
+//!    (particle displacements and cell deformation, see [`crate::neighbors`]);
+//! 3. **contact detection and forces** — the paper's contact law on every candidate pair
+//!    ([`crate::forces`]);
+//! 4. **integration, second half** — gather the net force and torque of each disk (in a fixed
+//!    order), `v' <- (I + dt/2 L)^-1 (v' + dt/2 F/m)`, `omega += dt/2 T/I`;
+//! 5. **blow-up checks** — NaN, overlap beyond a bound, kinetic-energy jumps.
+//!
+//! The fluctuating-velocity equation is `m dv'/dt = F - m L v'`; the `-L v'` term is
+//! O(inertia number) and integrated with the trapezoidal rule (second order), so a free gas in
+//! a deforming cell follows `v'(t) = exp(-L t) v'(0)` to O(dt^2). Stress and diagnostics are
+//! computed on demand from the state ([`crate::stress`], [`crate::diagnostics`]).
+//!
+//! Parallel work is split into fixed-size chunks and combined only through exact operations
+//! (element-wise writes, maxima), so results are bit-identical for any number of threads.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::cell::{Cell, Mat2, Vec2};
+
+use crate::error::{SimError, SimResult};
+use crate::forces::{ForceInputs, contact_forces};
+use crate::neighbors::NeighborList;
+use crate::params::ContactLaw;
+use crate::particles::Particles;
+
+/// Particles per parallel task (fixed, for thread-count independence).
+pub const PARTICLE_CHUNK: usize = 1024;
+
+/// Everything needed to continue a run bit-identically: particles, contact history, cell,
+/// contact law, step counter and time step. Owned by the caller; the engine only borrows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimState {
+    /// The disks.
+    pub particles: Particles,
+    /// The periodic cell.
+    pub cell: Cell,
+    /// The contact law (friction may change during a run).
+    pub law: ContactLaw,
+    /// Verlet list with the per-pair contact state (tangential history, last forces).
+    pub neighbors: NeighborList,
+    /// Steps taken since the state was created.
+    pub step: u64,
+    /// Simulated time (time unit of the scene, `sqrt(m/P)` for the paper's scenes).
+    pub time: f64,
+    /// Time step.
+    pub dt: f64,
+    /// Whether `particles.force`, `particles.torque` and the pair forces belong to the current
+    /// configuration (false for a freshly built state).
+    pub forces_current: bool,
+}
+
+impl SimState {
+    /// A state at rest; forces are evaluated on the first step.
+    pub fn new(
+        particles: Particles,
+        cell: Cell,
+        law: ContactLaw,
+        dt: f64,
+        skin: f64,
+    ) -> SimResult<Self> {
+        law.validate()?;
+        crate::error::require_positive("dt", dt)?;
+        crate::error::require_positive("skin", skin)?;
+        Ok(SimState {
+            particles,
+            cell,
+            law,
+            neighbors: NeighborList::new(skin),
+            step: 0,
+            time: 0.0,
+            dt,
+            forces_current: false,
+        })
+    }
+}
+
+/// Limits of the blow-up detector.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BlowUpLimits {
+    /// Largest overlap allowed, as a fraction of the smaller diameter of the pair.
+    pub max_overlap: f64,
+    /// Largest factor by which the kinetic energy may grow between two checks, relative to the
+    /// larger of the previous kinetic and elastic energies (and `energy_floor`).
+    pub kinetic_jump: f64,
+    /// Energy below which jumps are not judged (energy per unit thickness); `None`: the
+    /// elastic energy of every disk compressed by `1e-5` of the mean diameter,
+    /// `N K_N (1e-5 d)^2`, far below any working packing and far above round-off.
+    pub energy_floor: Option<f64>,
+    /// Steps between kinetic-energy checks.
+    pub check_every: u64,
+}
+
+impl Default for BlowUpLimits {
+    fn default() -> Self {
+        BlowUpLimits {
+            max_overlap: 0.1,
+            kinetic_jump: 1e4,
+            energy_floor: None,
+            check_every: 100,
+        }
+    }
+}
+
+/// Net force gathering: for each particle, the pairs it belongs to, in pair order.
+#[derive(Debug, Clone, Default)]
+struct Gather {
+    offsets: Vec<u32>,
+    /// `pair << 1 | 1` when the particle is the pair's `j`, `pair << 1` when it is `i`.
+    entries: Vec<u32>,
+    built_for: u64,
+}
+
+impl Gather {
+    fn build(&mut self, n: usize, list: &NeighborList) {
+        self.offsets.clear();
+        self.offsets.resize(n + 1, 0);
+        for p in &list.pairs {
+            self.offsets[p.i as usize + 1] += 1;
+            self.offsets[p.j as usize + 1] += 1;
+        }
+        for k in 0..n {
+            self.offsets[k + 1] += self.offsets[k];
+        }
+        let mut fill: Vec<u32> = self.offsets[..n].to_vec();
+        self.entries.clear();
+        self.entries.resize(2 * list.pairs.len(), 0);
+        for (k, p) in list.pairs.iter().enumerate() {
+            let k = k as u32;
+            self.entries[fill[p.i as usize] as usize] = k << 1;
+            fill[p.i as usize] += 1;
+            self.entries[fill[p.j as usize] as usize] = (k << 1) | 1;
+            fill[p.j as usize] += 1;
+        }
+        self.built_for = list.builds;
+    }
+}
+
+/// What one step did, for monitoring.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepReport {
+    /// Whether the neighbour list was rebuilt in this step.
+    pub rebuilt: bool,
+    /// Worst overlap of the step as a fraction of the smaller diameter.
+    pub worst_overlap: f64,
+}
+
+/// Scratch space of the time step. Holds no state that a checkpoint would need.
+#[derive(Debug, Clone, Default)]
+pub struct Engine {
+    r: Vec<Vec2>,
+    force_on_j: Vec<Vec2>,
+    gather: Gather,
+    /// Blow-up limits (configurable).
+    pub limits: BlowUpLimits,
+    last_kinetic: Option<(u64, f64)>,
+    /// Neighbour-list rebuilds done by this engine.
+    pub rebuilds: u64,
+}
+
+impl Engine {
+    /// An engine with default blow-up limits.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Makes the forces of `state` current (builds the neighbour list and evaluates the
+    /// contacts with the current velocities) if they are not. Call before reading forces of a
+    /// fresh state; [`Engine::step`] calls it itself.
+    pub fn ensure_ready(&mut self, state: &mut SimState) -> SimResult<()> {
+        if state.neighbors.builds == 0 {
+            state.neighbors.rebuild(&mut state.particles, &state.cell)?;
+            self.rebuilds += 1;
+        }
+        if self.gather.built_for != state.neighbors.builds
+            || self.gather.offsets.len() != state.particles.len() + 1
+        {
+            self.gather.build(state.particles.len(), &state.neighbors);
+        }
+        if !state.forces_current {
+            self.update_positions(state);
+            self.evaluate_forces(state)?;
+            self.gather_forces(state, None);
+            state.forces_current = true;
+        }
+        Ok(())
+    }
+
+    fn update_positions(&mut self, state: &SimState) {
+        let h = state.cell.h;
+        self.r.resize(state.particles.len(), Vec2::zeros());
+        self.r
+            .par_chunks_mut(PARTICLE_CHUNK)
+            .zip(state.particles.s.par_chunks(PARTICLE_CHUNK))
+            .for_each(|(r, s)| {
+                for (r, s) in r.iter_mut().zip(s) {
+                    *r = h * s;
+                }
+            });
+    }
+
+    fn evaluate_forces(&mut self, state: &mut SimState) -> SimResult<f64> {
+        let SimState {
+            particles,
+            cell,
+            law,
+            neighbors,
+            step,
+            dt,
+            ..
+        } = state;
+        self.force_on_j.resize(neighbors.pairs.len(), Vec2::zeros());
+        let inputs = ForceInputs {
+            law,
+            r: &self.r,
+            h: &cell.h,
+            l: &cell.l,
+            dt: *dt,
+        };
+        let worst = contact_forces(
+            &inputs,
+            particles,
+            &neighbors.pairs,
+            &mut neighbors.ut,
+            &mut neighbors.fnorm,
+            &mut neighbors.ftan,
+            &mut self.force_on_j,
+        );
+        if !(worst.ratio <= self.limits.max_overlap) {
+            let p = neighbors.pairs[worst.pair];
+            return Err(SimError::BlowUp {
+                step: *step,
+                quantity: "overlap / smaller diameter",
+                subject: format!(
+                    "contact {} (disks {} and {}, image shift ({}, {}))",
+                    worst.pair, p.i, p.j, p.n1, p.n2
+                ),
+                value: worst.ratio,
+                limit: self.limits.max_overlap,
+                cause: "time step too large for the stiffness (lower c), a servo driving the cell too fast, or kappa too small for the pressure",
+            });
+        }
+        Ok(worst.ratio)
+    }
+
+    /// Net force and torque of every disk (fixed order); with `kick = Some((dt, M))` also the
+    /// second half kick `v' <- M (v' + dt/2 F/m)`, `omega += dt/2 T/I`.
+    fn gather_forces(&mut self, state: &mut SimState, kick: Option<(f64, Mat2)>) {
+        let Particles {
+            radius,
+            mass,
+            inertia,
+            v,
+            omega,
+            force,
+            torque,
+            ..
+        } = &mut state.particles;
+        let ftan = &state.neighbors.ftan;
+        let fj = &self.force_on_j;
+        let g = &self.gather;
+        v.par_chunks_mut(PARTICLE_CHUNK)
+            .zip(omega.par_chunks_mut(PARTICLE_CHUNK))
+            .zip(force.par_chunks_mut(PARTICLE_CHUNK))
+            .zip(torque.par_chunks_mut(PARTICLE_CHUNK))
+            .enumerate()
+            .for_each(|(chunk, (((v, omega), force), torque))| {
+                let base = chunk * PARTICLE_CHUNK;
+                for k in 0..v.len() {
+                    let p = base + k;
+                    let mut f = Vec2::zeros();
+                    let mut ft_sum = 0.0;
+                    for &e in &g.entries[g.offsets[p] as usize..g.offsets[p + 1] as usize] {
+                        let pair = (e >> 1) as usize;
+                        if e & 1 == 1 {
+                            f += fj[pair];
+                        } else {
+                            f -= fj[pair];
+                        }
+                        ft_sum += ftan[pair];
+                    }
+                    let t = -radius[p] * ft_sum;
+                    force[k] = f;
+                    torque[k] = t;
+                    if let Some((dt, m)) = kick {
+                        v[k] = m * (v[k] + f * (0.5 * dt / mass[p]));
+                        omega[k] += 0.5 * dt * t / inertia[p];
+                    }
+                }
+            });
+    }
+
+    /// Advances `state` by one step under the velocity gradient `l` (1/time, compression
+    /// negative on the diagonal: `L = -eps_dot`).
+    pub fn step(&mut self, state: &mut SimState, l: &Mat2) -> SimResult<StepReport> {
+        self.ensure_ready(state)?;
+        let dt = state.dt;
+        // 1. integration, first half: kick, cell, drift
+        let h0 = state.cell.h;
+        state.cell.advance(l, dt);
+        let h1 = state.cell.h;
+        let h_mid_inv = ((h0 + h1) * 0.5).try_inverse().ok_or_else(|| {
+            SimError::InvalidPacking(format!(
+                "cell matrix became singular at step {}",
+                state.step
+            ))
+        })?;
+        let l = *l;
+        let r_max = state.particles.max_radius();
+        let (max_disp2, nan_at) = {
+            let Particles {
+                mass,
+                inertia,
+                s,
+                v,
+                omega,
+                force,
+                torque,
+                ..
+            } = &mut state.particles;
+            let s_build = &state.neighbors.s_build;
+            let r = &mut self.r;
+            r.resize(s.len(), Vec2::zeros());
+            s.par_chunks_mut(PARTICLE_CHUNK)
+                .zip(v.par_chunks_mut(PARTICLE_CHUNK))
+                .zip(omega.par_chunks_mut(PARTICLE_CHUNK))
+                .zip(r.par_chunks_mut(PARTICLE_CHUNK))
+                .enumerate()
+                .map(|(chunk, (((s, v), omega), r))| {
+                    let base = chunk * PARTICLE_CHUNK;
+                    let mut worst = 0.0f64;
+                    let mut nan_at: Option<usize> = None;
+                    for k in 0..s.len() {
+                        let p = base + k;
+                        let vk = v[k] + (force[p] / mass[p] - l * v[k]) * (0.5 * dt);
+                        v[k] = vk;
+                        omega[k] += 0.5 * dt * torque[p] / inertia[p];
+                        s[k] += h_mid_inv * vk * dt;
+                        r[k] = h1 * s[k];
+                        let d2 = (h1 * (s[k] - s_build[p])).norm_squared();
+                        if d2.is_nan() || !omega[k].is_finite() {
+                            nan_at.get_or_insert(p);
+                        } else if d2 > worst {
+                            worst = d2;
+                        }
+                    }
+                    (worst, nan_at)
+                })
+                .reduce(
+                    || (0.0, None),
+                    |a, b| {
+                        (
+                            a.0.max(b.0),
+                            match (a.1, b.1) {
+                                (Some(x), Some(y)) => Some(x.min(y)),
+                                (x, y) => x.or(y),
+                            },
+                        )
+                    },
+                )
+        };
+        if let Some(p) = nan_at {
+            return Err(SimError::BlowUp {
+                step: state.step,
+                quantity: "position or angular velocity",
+                subject: format!("disk {p}"),
+                value: f64::NAN,
+                limit: f64::MAX,
+                cause: "numerical instability: time step above the stability limit or a diverging servo",
+            });
+        }
+        // 2. neighbour search
+        let mut report = StepReport::default();
+        if state.neighbors.needs_rebuild(&state.cell, max_disp2, r_max) {
+            state.neighbors.rebuild(&mut state.particles, &state.cell)?;
+            self.gather.build(state.particles.len(), &state.neighbors);
+            self.update_positions(state);
+            self.rebuilds += 1;
+            report.rebuilt = true;
+        }
+        // 3. contact detection and forces
+        report.worst_overlap = self.evaluate_forces(state)?;
+        // 4. integration, second half
+        let m = (Mat2::identity() + l * (0.5 * dt))
+            .try_inverse()
+            .unwrap_or_else(Mat2::identity);
+        self.gather_forces(state, Some((dt, m)));
+        state.step += 1;
+        state.time += dt;
+        // 5. kinetic-energy jump check
+        if self.limits.check_every > 0 && state.step % self.limits.check_every == 0 {
+            self.check_kinetic_jump(state)?;
+        }
+        Ok(report)
+    }
+
+    /// Runs `steps` steps at a constant velocity gradient.
+    pub fn run(&mut self, state: &mut SimState, l: &Mat2, steps: u64) -> SimResult<()> {
+        for _ in 0..steps {
+            self.step(state, l)?;
+        }
+        Ok(())
+    }
+
+    fn check_kinetic_jump(&mut self, state: &SimState) -> SimResult<()> {
+        let ke = crate::diagnostics::kinetic_energy(&state.particles, None);
+        let el = crate::diagnostics::elastic_energy(state);
+        if let Some((_, prev)) = self.last_kinetic {
+            let floor = self.limits.energy_floor.unwrap_or_else(|| {
+                let d = 1e-5 * state.particles.mean_diameter();
+                state.particles.len() as f64 * state.law.kn * d * d
+            });
+            let reference = prev.max(floor);
+            if ke > self.limits.kinetic_jump * reference && !ke.is_nan() || ke.is_nan() {
+                self.last_kinetic = None;
+                return Err(SimError::BlowUp {
+                    step: state.step,
+                    quantity: "kinetic energy growth factor",
+                    subject: format!("the whole packing (kinetic {ke:e}, elastic {el:e})"),
+                    value: ke / reference,
+                    limit: self.limits.kinetic_jump,
+                    cause: "numerical instability (time step above the stability limit) or a servo gain that makes the cell oscillate",
+                });
+            }
+        }
+        self.last_kinetic = Some((state.step, ke.max(el)));
+        Ok(())
+    }
+}
+
+/// The cell-independent part of a state used by tests: physical positions `H s`.
+pub fn positions(state: &SimState) -> Vec<Vec2> {
+    state.particles.s.iter().map(|s| state.cell.h * s).collect()
+}
+
+/// `L` that leaves the cell unchanged.
+pub fn no_deformation() -> Mat2 {
+    Mat2::zeros()
+}

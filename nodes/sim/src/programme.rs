@@ -1,0 +1,597 @@
+//! The loading programme in-process (DESIGN §3, steps 1-2): preparation of a specimen by
+//! stress-controlled isotropic compression of a random gas (lubricated "A" or frictional "B"),
+//! equilibration, and biaxial compression, each driven by a servo law of `dem-servo` in lock
+//! step with the engine (one command per control period).
+//!
+//! Units: the scene's pressure `P`, mean diameter `d` and the time unit `t0 = sqrt(m/P)`
+//! (`m` the mass of a disk of diameter `d`); every rate is given as an inertia number
+//! `gamma = eps_dot t0`. Compression positive.
+
+use dem_servo::{ComponentMode, Observation, ServoLaw, Targets, velocity_gradient};
+use serde::{Deserialize, Serialize};
+
+use crate::cell::mat_from_rows;
+use crate::diagnostics::{self, EquilibriumCriteria, EquilibriumReport};
+use crate::engine::{Engine, SimState};
+use crate::error::{SimError, SimResult, require_positive};
+use crate::gas::GasSpec;
+use crate::params::{ContactLaw, DampingModel, TimeStep};
+use crate::stress::stress_components;
+
+/// Scales of a scene: pressure `P` (force/length), mean diameter `d`, areal density `rho`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Scale {
+    /// Confining pressure `P`, force/length (2D).
+    pub pressure: f64,
+    /// Mean diameter `d` (length).
+    pub diameter: f64,
+    /// Areal density `rho`.
+    pub density: f64,
+}
+
+impl Default for Scale {
+    fn default() -> Self {
+        Scale {
+            pressure: 1.0,
+            diameter: 1.0,
+            density: 1.0,
+        }
+    }
+}
+
+impl Scale {
+    /// Mass of a disk of diameter `d`: `rho pi d^2 / 4`.
+    pub fn typical_mass(&self) -> f64 {
+        self.density * std::f64::consts::PI * self.diameter * self.diameter / 4.0
+    }
+
+    /// Time unit `t0 = sqrt(m / P)`.
+    pub fn time_unit(&self) -> f64 {
+        (self.typical_mass() / self.pressure).sqrt()
+    }
+}
+
+/// One of the paper's specimen families (Table 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Family {
+    /// Lubricated preparation, kappa = 1e3.
+    A3,
+    /// Lubricated preparation, kappa = 1e4.
+    A4,
+    /// Lubricated preparation, kappa = 1e5.
+    A5,
+    /// Frictional preparation, kappa = 1e3.
+    B3,
+    /// Frictional preparation, kappa = 1e4.
+    B4,
+    /// Frictional preparation, kappa = 1e5.
+    B5,
+}
+
+impl Family {
+    /// `kappa = K_N / P`.
+    pub fn kappa(self) -> f64 {
+        match self {
+            Family::A3 | Family::B3 => 1e3,
+            Family::A4 | Family::B4 => 1e4,
+            Family::A5 | Family::B5 => 1e5,
+        }
+    }
+
+    /// Whether the isotropic compression is run with `mu = 0` ("numerically lubricated").
+    pub fn lubricated(self) -> bool {
+        matches!(self, Family::A3 | Family::A4 | Family::A5)
+    }
+
+    /// Parses `A3` ... `B5`.
+    pub fn parse(name: &str) -> SimResult<Self> {
+        Ok(match name {
+            "A3" => Family::A3,
+            "A4" => Family::A4,
+            "A5" => Family::A5,
+            "B3" => Family::B3,
+            "B4" => Family::B4,
+            "B5" => Family::B5,
+            other => {
+                return Err(SimError::invalid(
+                    "family",
+                    other,
+                    "one of A3, A4, A5, B3, B4, B5",
+                ));
+            }
+        })
+    }
+}
+
+/// Servo settings: law by registry name, relaxation time, control period, rate cap.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoSpec {
+    /// Law name in the `dem-servo` registry (`pi`, `parrinello_rahman`).
+    pub law: String,
+    /// Closed-loop time constant, in control periods (the affine response of the packing to a
+    /// cell strain is instantaneous, so the loop may be fast; below ~2 periods it oscillates).
+    pub relax_periods: f64,
+    /// Modulus used to scale the gains, in units of `K_N`.
+    pub modulus_over_kn: f64,
+    /// Steps per control period (the servo is consulted once per period).
+    pub control_period: u64,
+}
+
+impl Default for ServoSpec {
+    fn default() -> Self {
+        ServoSpec {
+            law: "pi".into(),
+            relax_periods: 10.0,
+            modulus_over_kn: 0.5,
+            control_period: 10,
+        }
+    }
+}
+
+impl ServoSpec {
+    /// Builds the law with gains for the given law/scale and a rate cap (inertia number).
+    pub fn build(
+        &self,
+        law: &ContactLaw,
+        scale: &Scale,
+        dt: f64,
+        max_inertia: f64,
+    ) -> SimResult<ServoLaw> {
+        require_positive("servo.relax_periods", self.relax_periods)?;
+        require_positive("servo.modulus_over_kn", self.modulus_over_kn)?;
+        require_positive("servo.max_inertia", max_inertia)?;
+        if self.control_period == 0 {
+            return Err(SimError::invalid("servo.control_period", 0, ">= 1 step"));
+        }
+        let t0 = scale.time_unit();
+        let tau = self.relax_periods * self.control_period as f64 * dt;
+        let mut servo = ServoLaw::by_name(&self.law, self.modulus_over_kn * law.kn, tau)
+            .map_err(|e| SimError::invalid("servo.law", &self.law, e.to_string()))?;
+        let cap = max_inertia / t0;
+        match &mut servo {
+            ServoLaw::ProportionalIntegral(l) => l.max_rate = cap,
+            ServoLaw::ParrinelloRahman(l) => l.max_rate = cap,
+        }
+        Ok(servo)
+    }
+}
+
+/// One point of a loading curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    /// Step number.
+    pub step: u64,
+    /// Time, in units of `t0`.
+    pub time: f64,
+    /// Small strain of the stage `[e11, e22, e12]`, compression positive.
+    pub strain: [f64; 3],
+    /// Volumetric strain `e11 + e22`, compression positive.
+    pub volumetric_strain: f64,
+    /// Stress `[s11, s22, s12]` / P, compression positive.
+    pub stress: [f64; 3],
+    /// `q/p = (s22 - s11) / (s22 + s11)`.
+    pub q_over_p: f64,
+    /// Coordination number over all disks.
+    pub z: f64,
+    /// Coordination number of the non-rattlers.
+    pub z_star: f64,
+    /// Solid fraction.
+    pub solid_fraction: f64,
+}
+
+/// A specimen under servo control: engine state, servo law and targets. Serialisable as a
+/// whole, so a checkpoint of a `Lab` continues bit-identically, servo state included.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Lab {
+    /// The engine state.
+    pub sim: SimState,
+    /// The servo law with its internal state.
+    pub servo: ServoLaw,
+    /// Control targets.
+    pub targets: Targets,
+    /// Steps per control period.
+    pub control_period: u64,
+    /// Scales of the scene.
+    pub scale: Scale,
+    /// Servo commands issued so far.
+    pub commands: u64,
+    #[serde(skip)]
+    engine: Engine,
+}
+
+/// Kind name of a `Lab` checkpoint.
+pub const LAB_CHECKPOINT: &str = "lab";
+
+impl Lab {
+    /// A lab around `sim`.
+    pub fn new(
+        sim: SimState,
+        servo: ServoLaw,
+        targets: Targets,
+        control_period: u64,
+        scale: Scale,
+    ) -> Self {
+        Lab {
+            sim,
+            servo,
+            targets,
+            control_period: control_period.max(1),
+            scale,
+            commands: 0,
+            engine: Engine::new(),
+        }
+    }
+
+    /// The engine (for its blow-up limits and counters).
+    pub fn engine_mut(&mut self) -> &mut Engine {
+        &mut self.engine
+    }
+
+    /// Current Love-Weber stress `[s11, s22, s12]` (force/length, compression positive).
+    pub fn stress(&mut self) -> SimResult<[f64; 3]> {
+        self.engine.ensure_ready(&mut self.sim)?;
+        Ok(stress_components(&self.sim))
+    }
+
+    /// One control period: measure, ask the servo, take `control_period` steps.
+    pub fn control_step(&mut self) -> SimResult<[f64; 3]> {
+        let stress = self.stress()?;
+        let obs = Observation {
+            step: self.sim.step,
+            time: self.sim.time,
+            stress,
+            period: self.control_period as f64 * self.sim.dt,
+        };
+        let rate = self.servo.command(&self.targets, &obs);
+        self.commands += 1;
+        let l = mat_from_rows(velocity_gradient(rate));
+        for _ in 0..self.control_period {
+            self.engine.step(&mut self.sim, &l)?;
+        }
+        Ok(stress)
+    }
+
+    /// Equilibrium measures of the current state against the current targets.
+    pub fn equilibrium(&mut self) -> SimResult<EquilibriumReport> {
+        let stress = self.stress()?;
+        let err = self.targets.max_stress_error(&stress);
+        Ok(EquilibriumReport::measure(
+            &self.sim,
+            err,
+            self.scale.pressure,
+            self.scale.diameter,
+        ))
+    }
+
+    /// A loading-curve sample of the current state.
+    pub fn sample(&mut self) -> SimResult<Sample> {
+        let stress = self.stress()?;
+        let p = self.scale.pressure;
+        let strain = self.sim.cell.strain();
+        let coord = diagnostics::coordination(&self.sim);
+        Ok(Sample {
+            step: self.sim.step,
+            time: self.sim.time / self.scale.time_unit(),
+            strain,
+            volumetric_strain: strain[0] + strain[1],
+            stress: [stress[0] / p, stress[1] / p, stress[2] / p],
+            q_over_p: (stress[1] - stress[0]) / (stress[1] + stress[0]),
+            z: coord.z,
+            z_star: coord.z_star,
+            solid_fraction: diagnostics::solid_fraction(&self.sim),
+        })
+    }
+
+    /// Runs control periods until the equilibrium criteria hold (checked every `check_every`
+    /// steps) or `max_steps` are spent. The lab keeps its state either way.
+    pub fn equilibrate(
+        &mut self,
+        criteria: &EquilibriumCriteria,
+        max_steps: u64,
+        check_every: u64,
+    ) -> SimResult<EquilibriumReport> {
+        criteria.validate()?;
+        let start = self.sim.step;
+        let check_every = check_every.max(self.control_period);
+        let mut next_check = start;
+        loop {
+            if self.sim.step >= next_check {
+                let report = self.equilibrium()?;
+                if report.meets(criteria) {
+                    return Ok(report);
+                }
+                if self.sim.step - start >= max_steps {
+                    return Err(SimError::NotConverged {
+                        stage: "equilibration".into(),
+                        steps: self.sim.step - start,
+                        detail: format!(
+                            "force {:.3e} (tol {:.1e}) torque {:.3e} (tol {:.1e}) stress {:.3e} (tol {:.1e}) kinetic {:.3e} (tol {:.1e})",
+                            report.force,
+                            criteria.force,
+                            report.torque,
+                            criteria.torque,
+                            report.stress,
+                            criteria.stress,
+                            report.kinetic,
+                            criteria.kinetic
+                        ),
+                    });
+                }
+                next_check = self.sim.step + check_every;
+            }
+            self.control_step()?;
+        }
+    }
+}
+
+/// Preparation of a specimen (DESIGN §3.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PreparationSpec {
+    /// The gas.
+    pub gas: GasSpec,
+    /// `kappa = K_N / P`.
+    pub kappa: f64,
+    /// `K_T / K_N`.
+    pub kt_over_kn: f64,
+    /// Friction coefficient after preparation (and during it, unless lubricated).
+    pub mu: f64,
+    /// `mu = 0` during the isotropic compression (family A).
+    pub lubricated: bool,
+    /// Damping ratio `zeta`.
+    pub zeta: f64,
+    /// Global or per-pair dashpot.
+    pub damping: DampingModel,
+    /// Scales (pressure, diameter, density).
+    pub scale: Scale,
+    /// Time step factor.
+    pub time_step: TimeStep,
+    /// Verlet skin, in units of `d`.
+    pub skin: f64,
+    /// Servo settings.
+    pub servo: ServoSpec,
+    /// Largest inertia number of the compression (rate cap of the servo).
+    pub compression_inertia: f64,
+    /// Equilibrium criteria at the end of the preparation.
+    pub equilibrium: EquilibriumCriteria,
+    /// Step budget of each of the compression and equilibration stages.
+    pub max_steps: u64,
+    /// Steps between equilibrium checks.
+    pub check_every: u64,
+}
+
+impl PreparationSpec {
+    /// The paper's settings for a family, with `n` disks and a seed.
+    pub fn family(family: Family, n: usize, seed: u64) -> Self {
+        PreparationSpec {
+            gas: GasSpec {
+                particles: n,
+                seed,
+                ..GasSpec::default()
+            },
+            kappa: family.kappa(),
+            kt_over_kn: 1.0,
+            mu: 0.3,
+            lubricated: family.lubricated(),
+            zeta: 0.9,
+            damping: DampingModel::Global,
+            scale: Scale::default(),
+            time_step: TimeStep::default(),
+            skin: 0.1,
+            servo: ServoSpec::default(),
+            compression_inertia: 1e-2,
+            equilibrium: EquilibriumCriteria::default(),
+            max_steps: 5_000_000,
+            check_every: 500,
+        }
+    }
+
+    /// The contact law of the specimen (with its final friction).
+    pub fn contact_law(&self) -> SimResult<ContactLaw> {
+        require_positive("kappa", self.kappa)?;
+        require_positive("kt_over_kn", self.kt_over_kn)?;
+        let kn = self.kappa * self.scale.pressure;
+        let law = ContactLaw {
+            kn,
+            kt: self.kt_over_kn * kn,
+            mu: self.mu,
+            zeta: self.zeta,
+            typical_mass: self.scale.typical_mass(),
+            damping: self.damping,
+        };
+        law.validate()?;
+        Ok(law)
+    }
+}
+
+/// What the preparation produced.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PreparationReport {
+    /// Steps of the isotropic compression (until the stress first reached `P`).
+    pub compression_steps: u64,
+    /// Steps of the equilibration(s).
+    pub equilibration_steps: u64,
+    /// Equilibrium measures at the end.
+    pub equilibrium: EquilibriumReport,
+    /// Coordination at the end.
+    pub coordination: diagnostics::Coordination,
+    /// Solid fraction at the end.
+    pub solid_fraction: f64,
+    /// Time step factor `c` and its estimated stability limit.
+    pub c: f64,
+    /// The estimated stability limit of `c`.
+    pub c_limit: f64,
+}
+
+/// Builds the gas, compresses it isotropically to `P` under stress control and equilibrates
+/// it; for a lubricated (A) specimen friction is restored afterwards and the specimen
+/// re-equilibrated. `progress` is called with `(stage, step)` from time to time.
+pub fn prepare(
+    spec: &PreparationSpec,
+    mut progress: impl FnMut(&str, u64),
+) -> SimResult<(Lab, PreparationReport)> {
+    require_positive("skin", spec.skin)?;
+    require_positive("compression_inertia", spec.compression_inertia)?;
+    let final_law = spec.contact_law()?;
+    let mut law = final_law;
+    if spec.lubricated {
+        law.mu = 0.0;
+    }
+    let (particles, cell) = spec.gas.generate()?;
+    let estimate = crate::stability::estimate(&final_law, particles.min_mass());
+    let dt = spec
+        .time_step
+        .dt(&final_law, particles.min_mass(), estimate.c_limit)?;
+    let sim = SimState::new(particles, cell, law, dt, spec.skin * spec.scale.diameter)?;
+    let servo = spec
+        .servo
+        .build(&final_law, &spec.scale, dt, spec.compression_inertia)?;
+    let p = spec.scale.pressure;
+    let mut lab = Lab::new(
+        sim,
+        servo,
+        Targets::stress(p, p, 0.0),
+        spec.servo.control_period,
+        spec.scale,
+    );
+    // compression: until the mean stress first reaches P
+    let start = lab.sim.step;
+    loop {
+        let s = lab.control_step()?;
+        if 0.5 * (s[0] + s[1]) >= p {
+            break;
+        }
+        if lab.sim.step - start > spec.max_steps {
+            return Err(SimError::NotConverged {
+                stage: "isotropic compression".into(),
+                steps: lab.sim.step - start,
+                detail: format!(
+                    "mean stress {:.4e} P has not reached P",
+                    0.5 * (s[0] + s[1]) / p
+                ),
+            });
+        }
+        if lab.commands % 200 == 0 {
+            progress("compression", lab.sim.step);
+        }
+    }
+    let compression_steps = lab.sim.step - start;
+    progress("equilibration", lab.sim.step);
+    let eq_start = lab.sim.step;
+    let mut equilibrium = lab.equilibrate(&spec.equilibrium, spec.max_steps, spec.check_every)?;
+    if spec.lubricated {
+        lab.sim.law.set_friction(final_law.mu)?;
+        progress("equilibration with friction", lab.sim.step);
+        equilibrium = lab.equilibrate(&spec.equilibrium, spec.max_steps, spec.check_every)?;
+    }
+    let report = PreparationReport {
+        compression_steps,
+        equilibration_steps: lab.sim.step - eq_start,
+        equilibrium,
+        coordination: diagnostics::coordination(&lab.sim),
+        solid_fraction: diagnostics::solid_fraction(&lab.sim),
+        c: spec.time_step.c,
+        c_limit: estimate.c_limit,
+    };
+    Ok((lab, report))
+}
+
+/// Biaxial compression (DESIGN §3.2): `sigma11 = P` by the servo, `eps22` at a constant rate,
+/// `sigma12 = 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BiaxialSpec {
+    /// Inertia number of the axial strain rate, `gamma = eps_dot_22 t0` (paper: <= 1e-4).
+    pub inertia: f64,
+    /// Rate cap of the servo-controlled components, as an inertia number.
+    pub servo_max_inertia: f64,
+    /// Stop at this axial strain (compression positive).
+    pub max_axial_strain: f64,
+    /// Stop when `sigma22/sigma11` reaches this ratio (if given).
+    pub stop_stress_ratio: Option<f64>,
+    /// Steps between samples of the loading curve.
+    pub record_every: u64,
+}
+
+impl Default for BiaxialSpec {
+    fn default() -> Self {
+        BiaxialSpec {
+            inertia: 1e-4,
+            servo_max_inertia: 5e-4,
+            max_axial_strain: 0.02,
+            stop_stress_ratio: None,
+            record_every: 2000,
+        }
+    }
+}
+
+impl Lab {
+    /// Runs biaxial compression from the current state (a new strain reference), calling
+    /// `on_sample` with every recorded sample; returns the loading curve.
+    pub fn biaxial(
+        &mut self,
+        spec: &BiaxialSpec,
+        mut on_sample: impl FnMut(&Sample),
+    ) -> SimResult<Vec<Sample>> {
+        require_positive("inertia", spec.inertia)?;
+        require_positive("max_axial_strain", spec.max_axial_strain)?;
+        if spec.inertia > 1e-2 {
+            return Err(SimError::invalid(
+                "inertia",
+                spec.inertia,
+                "(0, 1e-2]: quasi-static loading (the paper uses <= 1e-4)",
+            ));
+        }
+        if let Some(r) = spec.stop_stress_ratio {
+            if !(r > 1.0 && r.is_finite()) {
+                return Err(SimError::invalid("stop_stress_ratio", r, "finite and > 1"));
+            }
+        }
+        let t0 = self.scale.time_unit();
+        let p = self.scale.pressure;
+        match &mut self.servo {
+            ServoLaw::ProportionalIntegral(l) => l.max_rate = spec.servo_max_inertia / t0,
+            ServoLaw::ParrinelloRahman(l) => l.max_rate = spec.servo_max_inertia / t0,
+        }
+        self.targets = Targets::biaxial(p, spec.inertia / t0);
+        self.sim.cell.reset_reference();
+        let record_every = spec.record_every.max(self.control_period);
+        let mut curve = vec![self.sample()?];
+        on_sample(&curve[0]);
+        let mut next = self.sim.step + record_every;
+        loop {
+            let s = self.control_step()?;
+            if self.sim.step >= next {
+                let sample = self.sample()?;
+                on_sample(&sample);
+                curve.push(sample);
+                next = self.sim.step + record_every;
+            }
+            let eps22 = self.sim.cell.strain()[1];
+            let ratio_reached = spec.stop_stress_ratio.is_some_and(|r| s[1] >= r * s[0]);
+            if eps22 >= spec.max_axial_strain || ratio_reached {
+                let sample = self.sample()?;
+                on_sample(&sample);
+                curve.push(sample);
+                return Ok(curve);
+            }
+        }
+    }
+
+    /// Holds the current stress (`sigma11`, `sigma22` at their present values, `sigma12 = 0`)
+    /// until equilibrated: the fork of an investigation point.
+    pub fn hold_current_stress(&mut self) -> SimResult<()> {
+        let s = self.stress()?;
+        let target = |mode: ComponentMode, now: f64| match mode {
+            ComponentMode::Stress(t) => t,
+            ComponentMode::StrainRate(_) => now,
+        };
+        self.targets = Targets::stress(
+            target(self.targets.modes[0], s[0]),
+            target(self.targets.modes[1], s[1]),
+            0.0,
+        );
+        Ok(())
+    }
+}
