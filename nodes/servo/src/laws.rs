@@ -40,11 +40,11 @@ impl ProportionalIntegral {
     }
 
     /// Gains for a plant `d sigma/dt = modulus * eps_dot` that make the closed loop critically
-    /// damped with time constant `relax_time`: `kp = 1/(M tau)`, `ki = 1/(4 M tau^2)`.
+    /// damped with a double pole at `-1/relax_time`: `kp = 2/(M tau)`, `ki = 1/(M tau^2)`.
     pub fn tuned(modulus: f64, relax_time: f64) -> Result<Self, ServoError> {
         let m = check_positive("modulus", modulus)?;
         let tau = check_positive("relax_time", relax_time)?;
-        Self::new(1.0 / (m * tau), 1.0 / (4.0 * m * tau * tau), f64::INFINITY)
+        Self::new(2.0 / (m * tau), 1.0 / (m * tau * tau), f64::INFINITY)
     }
 
     pub(crate) fn command(&mut self, targets: &Targets, obs: &Observation) -> [f64; 3] {
@@ -121,7 +121,7 @@ impl ParrinelloRahman {
     }
 
     /// Mass and damping that make a plant `d sigma/dt = modulus * eps_dot` a critically damped
-    /// oscillator of period scale `relax_time`: `mass = M tau^2`, `damping = 2 M tau`.
+    /// oscillator with a double pole at `-1/relax_time`: `mass = M tau^2`, `damping = 2 M tau`.
     pub fn tuned(modulus: f64, relax_time: f64) -> Result<Self, ServoError> {
         let m = check_positive("modulus", modulus)?;
         let tau = check_positive("relax_time", relax_time)?;

@@ -25,12 +25,12 @@ fn run_plant(law: &mut ServoLaw, modulus: f64, target: f64, period: f64, steps: 
 fn pi_law_reaches_target_without_overshoot_when_critically_damped() {
     let (m, tau) = (5.0e3, 2.0);
     let mut law = ServoLaw::by_name("pi", m, tau).unwrap();
-    let h = run_plant(&mut law, m, 1.0, 0.01, 4000);
+    let h = run_plant(&mut law, m, 1.0, 0.01, 6000); // 30 time constants
     let last = *h.last().unwrap();
     assert!((last - 1.0).abs() < 1e-4, "final stress {last}");
     let peak = h.iter().cloned().fold(f64::MIN, f64::max);
-    // Critically damped PI with a zero overshoots a little (the zero at -1/(4 tau)); bound it.
-    assert!(peak < 1.2, "overshoot {peak}");
+    // Critically damped PI with a zero (at -1/(2 tau)) overshoots by e^-2 ~ 13.5%; bound it.
+    assert!(peak < 1.15, "overshoot {peak}");
 }
 
 #[test]

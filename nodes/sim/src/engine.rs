@@ -187,7 +187,18 @@ impl Engine {
         }
         if !state.forces_current {
             self.update_positions(state);
-            self.evaluate_forces(state)?;
+
+            self.evaluate_forces(state).map_err(|e| match e {
+                SimError::BlowUp {
+                    subject,
+                    value,
+                    limit,
+                    ..
+                } => SimError::InvalidPacking(format!(
+                    "{subject} overlaps by {value:.4} of the smaller diameter (allowed: <= {limit})"
+                )),
+                other => other,
+            })?;
             self.gather_forces(state, None);
             state.forces_current = true;
         }

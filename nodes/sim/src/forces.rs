@@ -5,7 +5,13 @@
 //! * tangential: `u_T += v_T dt` (incremental, a scalar along the rotating tangent
 //!   `t = (-n_y, n_x)`), `F_T = -K_T u_T`, projected on `|F_T| <= mu F_N` (the clipped total);
 //!
-//! with the relative velocity of the contact point of `j` with respect to `i`
+//! Forces are evaluated after the drift with the mid-step velocities: the tangential increment
+//! is then the exact displacement increment of the drift, and the dashpot lags by half a step
+//! (first order in `dt`, as in LAMMPS' granular styles). A dashpot fed with velocities
+//! *predicted* at the end of the step is second order for an isolated collision but, in a
+//! packing, feeds a period-2 force oscillation that the integer-step velocities do not show;
+//! it is deliberately not used. Both parts use
+//! the relative velocity of the contact point of `j` with respect to `i`
 //! `v_rel = v'_j - v'_i + L l_ij - (omega_i R_i + omega_j R_j) t` — the affine term `L l_ij`
 //! enters every contact, interior or across the boundary. A pair that is not touching loses its
 //! history. The force on `j` is `F_N n + F_T t`, on `i` its opposite; both disks receive the

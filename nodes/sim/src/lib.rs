@@ -25,6 +25,7 @@ pub mod programme;
 pub mod scene;
 pub mod stability;
 pub mod stress;
+pub mod tiling;
 
 pub use cell::{Cell, Mat2, Vec2};
 pub use engine::{Engine, SimState};

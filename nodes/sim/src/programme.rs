@@ -122,7 +122,7 @@ impl Default for ServoSpec {
     fn default() -> Self {
         ServoSpec {
             law: "pi".into(),
-            relax_periods: 10.0,
+            relax_periods: 20.0,
             modulus_over_kn: 0.5,
             control_period: 10,
         }

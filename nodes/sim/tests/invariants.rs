@@ -1,0 +1,140 @@
+//! Invariants on a dense, deforming packing with sliding contacts and several neighbour-list
+//! rebuilds: 1 thread and 2 threads give bit-identical states; checkpoint -> restore ->
+//! continue gives the same state as an uninterrupted run; Love-Weber equals the boundary stress
+//! in equilibrium.
+
+mod common;
+
+use common::*;
+use dem_servo::Targets;
+use dem_sim::checkpoint;
+use dem_sim::programme::{LAB_CHECKPOINT, Lab};
+use dem_sim::stress::{StressKind, stress_tensor};
+
+/// The A4 fixture tiled 2x2 (1600 disks: more than one parallel chunk of disks and pairs),
+/// under fast biaxial compression with a small skin so that the list is rebuilt often.
+fn deforming_lab() -> Lab {
+    let fixture = a4_lab();
+    let (p, c) = dem_sim::tiling::tile(&fixture.sim.particles, &fixture.sim.cell, 2).unwrap();
+    let sim = dem_sim::SimState::new(p, c, fixture.sim.law, fixture.sim.dt, 0.01).unwrap();
+    let t0 = fixture.scale.time_unit();
+    let mut lab = Lab::new(
+        sim,
+        fixture.servo.clone(),
+        Targets::biaxial(1.0, 2e-2 / t0),
+        5,
+        fixture.scale,
+    );
+    if let dem_servo::ServoLaw::ProportionalIntegral(l) = &mut lab.servo {
+        l.max_rate = 5e-2 / t0;
+    }
+    lab
+}
+
+fn run(lab: &mut Lab, periods: usize) {
+    for _ in 0..periods {
+        lab.control_step().unwrap();
+    }
+}
+
+#[test]
+fn one_and_two_threads_give_bit_identical_states() {
+    let a = with_threads(1, || {
+        let mut lab = deforming_lab();
+        run(&mut lab, 300);
+        lab
+    });
+    let b = with_threads(2, || {
+        let mut lab = deforming_lab();
+        run(&mut lab, 300);
+        lab
+    });
+    let sliding = a
+        .sim
+        .neighbors
+        .fnorm
+        .iter()
+        .zip(&a.sim.neighbors.ftan)
+        .filter(|(n, t)| **n > 0.0 && t.abs() >= a.sim.law.mu * **n * (1.0 - 1e-12))
+        .count();
+    assert!(
+        a.sim.particles.len() > dem_sim::engine::PARTICLE_CHUNK,
+        "needs several chunks"
+    );
+    assert!(
+        a.sim.neighbors.pairs.len() > dem_sim::forces::PAIR_CHUNK,
+        "needs several chunks"
+    );
+    assert!(
+        a.sim.neighbors.builds >= 3,
+        "only {} neighbour-list builds",
+        a.sim.neighbors.builds
+    );
+    assert!(sliding >= 10, "only {sliding} sliding contacts");
+    assert_eq!(checkpoint::digest(&a), checkpoint::digest(&b));
+}
+
+#[test]
+fn restart_from_checkpoint_continues_bit_identically() {
+    let mut straight = deforming_lab();
+    run(&mut straight, 300);
+    let mut first = deforming_lab();
+    run(&mut first, 120);
+    let text = checkpoint::to_string(&first, LAB_CHECKPOINT).unwrap();
+    drop(first);
+    let mut restored: Lab = checkpoint::from_str(&text, LAB_CHECKPOINT, "memory".as_ref()).unwrap();
+    // forking: two copies of one checkpoint evolve identically
+    let mut fork = restored.clone();
+    run(&mut restored, 180);
+    run(&mut fork, 180);
+    assert!(straight.sim.neighbors.builds >= 3);
+    assert_eq!(checkpoint::digest(&straight), checkpoint::digest(&restored));
+    assert_eq!(checkpoint::digest(&fork), checkpoint::digest(&restored));
+}
+
+#[test]
+fn corrupt_or_foreign_checkpoints_are_refused() {
+    let lab = a4_lab();
+    let text = checkpoint::to_string(&lab.sim, "sim_state").unwrap();
+    let err = checkpoint::from_str::<Lab>(&text, LAB_CHECKPOINT, "x".as_ref()).unwrap_err();
+    assert!(err.to_string().contains("expected a `lab`"), "{err}");
+    let tampered = text.replacen("\"step\":", "\"step\":1", 1);
+    let err = checkpoint::from_str::<dem_sim::SimState>(&tampered, "sim_state", "x".as_ref())
+        .unwrap_err();
+    assert!(err.to_string().contains("checksum mismatch"), "{err}");
+}
+
+#[test]
+fn love_weber_equals_boundary_stress_in_equilibrium() {
+    let mut lab = a4_lab();
+    let eq = lab.equilibrium().unwrap();
+    assert!(eq.force <= 1e-4, "fixture not equilibrated: {eq:?}");
+    let lw = stress_tensor(&lab.sim, StressKind::LoveWeber);
+    let b = stress_tensor(&lab.sim, StressKind::Boundary);
+    let diff = (lw - b).abs().max();
+    eprintln!("Love-Weber {lw}, boundary {b}, largest difference {diff:e} P");
+    assert!((lw[(0, 0)] - 1.0).abs() < 1e-3 && (lw[(1, 1)] - 1.0).abs() < 1e-3);
+    // net forces <= 1e-4 P d per disk: the two estimates agree to ~1e-5 P
+    assert!(
+        diff < 2e-5,
+        "Love-Weber and boundary stress differ by {diff:e} P"
+    );
+    // out of equilibrium they do not: a sudden strain of the packing
+    let mut shaken = lab.clone();
+    shaken
+        .sim
+        .particles
+        .v
+        .iter_mut()
+        .enumerate()
+        .for_each(|(k, v)| v.x += 1e-3 * ((k % 7) as f64 - 3.0));
+    let l = dem_sim::Mat2::new(0.0, 0.0, 0.0, -0.2);
+    let mut engine = dem_sim::Engine::new();
+    engine.run(&mut shaken.sim, &l, 50).unwrap();
+    let lw = stress_tensor(&shaken.sim, StressKind::LoveWeber);
+    let b = stress_tensor(&shaken.sim, StressKind::Boundary);
+    assert!(
+        (lw - b).abs().max() > 1e-3,
+        "the boundary estimate must differ out of equilibrium"
+    );
+}
