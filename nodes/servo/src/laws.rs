@@ -24,7 +24,7 @@ impl ProportionalIntegral {
     pub fn new(kp: f64, ki: f64, max_rate: f64) -> Result<Self, ServoError> {
         check_non_negative("kp", kp)?;
         check_non_negative("ki", ki)?;
-        if !(max_rate > 0.0) {
+        if max_rate.is_nan() || max_rate <= 0.0 {
             return Err(ServoError::InvalidParameter {
                 field: "max_rate",
                 value: max_rate,
@@ -105,7 +105,7 @@ impl ParrinelloRahman {
     pub fn new(mass: f64, damping: f64, max_rate: f64) -> Result<Self, ServoError> {
         check_positive("mass", mass)?;
         check_non_negative("damping", damping)?;
-        if !(max_rate > 0.0) {
+        if max_rate.is_nan() || max_rate <= 0.0 {
             return Err(ServoError::InvalidParameter {
                 field: "max_rate",
                 value: max_rate,

@@ -195,10 +195,10 @@ impl EquilibriumReport {
         let p = &state.particles;
         let mut fmax = 0.0f64;
         let mut tmax = 0.0f64;
-        for k in 0..p.len() {
-            if !rattler[k] {
-                fmax = fmax.max(p.force[k].norm());
-                tmax = tmax.max(p.torque[k].abs());
+        for ((f, t), _) in p.force.iter().zip(&p.torque).zip(&rattler).filter(|(_, r)| !**r) {
+            {
+                fmax = fmax.max(f.norm());
+                tmax = tmax.max(t.abs());
             }
         }
         let ke = kinetic_energy(p, Some(&rattler));

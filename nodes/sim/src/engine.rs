@@ -245,7 +245,7 @@ impl Engine {
             &mut neighbors.ftan,
             &mut self.force_on_j,
         );
-        if !(worst.ratio <= self.limits.max_overlap) {
+        if worst.ratio.is_nan() || worst.ratio > self.limits.max_overlap {
             let p = neighbors.pairs[worst.pair];
             return Err(SimError::BlowUp {
                 step: *step,
@@ -407,7 +407,7 @@ impl Engine {
         state.step += 1;
         state.time += dt;
         // 5. kinetic-energy jump check
-        if self.limits.check_every > 0 && state.step % self.limits.check_every == 0 {
+        if self.limits.check_every > 0 && state.step.is_multiple_of(self.limits.check_every) {
             self.check_kinetic_jump(state)?;
         }
         Ok(report)

@@ -83,7 +83,7 @@ pub fn contact_forces(
                 let (ri, rj) = (particles.radius[i], particles.radius[j]);
                 let sum = ri + rj;
                 let d2 = l.norm_squared();
-                if !(d2 < sum * sum) {
+                if d2 >= sum * sum || d2.is_nan() {
                     if d2.is_nan() {
                         worst = WorstOverlap {
                             ratio: f64::INFINITY,

@@ -472,7 +472,7 @@ pub fn prepare(
                 ),
             });
         }
-        if lab.commands % 200 == 0 {
+        if lab.commands.is_multiple_of(200) {
             progress("compression", lab.sim.step);
         }
     }
@@ -543,10 +543,10 @@ impl Lab {
                 "(0, 1e-2]: quasi-static loading (the paper uses <= 1e-4)",
             ));
         }
-        if let Some(r) = spec.stop_stress_ratio {
-            if !(r > 1.0 && r.is_finite()) {
-                return Err(SimError::invalid("stop_stress_ratio", r, "finite and > 1"));
-            }
+        if let Some(r) = spec.stop_stress_ratio
+            && !(r > 1.0 && r.is_finite())
+        {
+            return Err(SimError::invalid("stop_stress_ratio", r, "finite and > 1"));
         }
         let t0 = self.scale.time_unit();
         let p = self.scale.pressure;

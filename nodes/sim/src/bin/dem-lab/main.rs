@@ -1,6 +1,9 @@
 //! `dem-lab`: the in-process laboratory. Prepares a specimen from a scene file and runs its
 //! biaxial compression, writing the loading curve (CSV), the preparation report, a checkpoint
-//! of the prepared specimen and a summary (JSON) into `<output>/<name>/`.
+//! of the prepared specimen, the loading-curve figure (SVG) and a summary (JSON) into
+//! `<output>/<name>/`.
+
+mod figure;
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -126,6 +129,17 @@ fn main() -> Result<()> {
     let curve = result
         .context("biaxial compression (the curve recorded so far is in loading_curve.csv)")?;
     let last = curve.last().copied();
+    let figure_path = dir.join("loading_curve.svg");
+    figure::loading_curve(
+        &figure_path,
+        &format!(
+            "{} ({:?}, {} disks): biaxial compression, sigma11 = P",
+            scene.name,
+            scene.family,
+            lab.sim.particles.len()
+        ),
+        &curve,
+    )?;
     let summary = serde_json::json!({
         "scene": scene,
         "biaxial_seconds": biaxial_start.elapsed().as_secs_f64(),
@@ -133,6 +147,7 @@ fn main() -> Result<()> {
         "samples": curve.len(),
         "final": last,
         "loading_curve": csv_path.file_name().and_then(|f| f.to_str()),
+        "figure": figure_path.file_name().and_then(|f| f.to_str()),
         "prepared_checkpoint": ckpt.file_name().and_then(|f| f.to_str()),
     });
     std::fs::write(
