@@ -195,7 +195,13 @@ impl EquilibriumReport {
         let p = &state.particles;
         let mut fmax = 0.0f64;
         let mut tmax = 0.0f64;
-        for ((f, t), _) in p.force.iter().zip(&p.torque).zip(&rattler).filter(|(_, r)| !**r) {
+        for ((f, t), _) in p
+            .force
+            .iter()
+            .zip(&p.torque)
+            .zip(&rattler)
+            .filter(|(_, r)| !**r)
+        {
             {
                 fmax = fmax.max(f.norm());
                 tmax = tmax.max(t.abs());

@@ -27,7 +27,9 @@ use serde::{Deserialize, Serialize};
 use crate::cell::{Cell, Mat2, Vec2};
 
 use crate::error::{SimError, SimResult};
-use crate::forces::{ForceInputs, contact_forces};
+use crate::forces::{
+    Accumulated, Body, ForceInputs, PAIR_CHUNK, contact_forces, contact_forces_accumulate,
+};
 use crate::neighbors::NeighborList;
 use crate::params::ContactLaw;
 use crate::particles::Particles;
@@ -144,6 +146,18 @@ impl Gather {
     }
 }
 
+/// How net forces are formed (both give bit-identical results; the choice is speed only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum ForcePath {
+    /// Accumulate in the pair loop with one thread or a single chunk, else gather.
+    #[default]
+    Auto,
+    /// Sequential pair loop accumulating net forces directly.
+    Accumulate,
+    /// Parallel pair chunks, then a per-disk gather in pair order.
+    Gather,
+}
+
 /// What one step did, for monitoring.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StepReport {
@@ -156,11 +170,19 @@ pub struct StepReport {
 /// Scratch space of the time step. Holds no state that a checkpoint would need.
 #[derive(Debug, Clone, Default)]
 pub struct Engine {
-    r: Vec<Vec2>,
+    bodies: Vec<Body>,
+    /// Reciprocal mass and moment of inertia of every disk.
+    reciprocals: Vec<[f64; 2]>,
+    /// Identity of the per-disk constants the caches were built from (addresses and length
+    /// of the radius, mass and inertia arrays): a different state rebuilds them.
+    cache_key: [usize; 4],
     force_on_j: Vec<Vec2>,
+    acc: Vec<Accumulated>,
     gather: Gather,
     /// Blow-up limits (configurable).
     pub limits: BlowUpLimits,
+    /// How net forces are formed.
+    pub force_path: ForcePath,
     last_kinetic: Option<(u64, f64)>,
     /// Neighbour-list rebuilds done by this engine.
     pub rebuilds: u64,
@@ -176,6 +198,23 @@ impl Engine {
     /// contacts with the current velocities) if they are not. Call before reading forces of a
     /// fresh state; [`Engine::step`] calls it itself.
     pub fn ensure_ready(&mut self, state: &mut SimState) -> SimResult<()> {
+        let p = &state.particles;
+        let key = [
+            p.radius.as_ptr() as usize,
+            p.mass.as_ptr() as usize,
+            p.inertia.as_ptr() as usize,
+            p.len(),
+        ];
+        if key != self.cache_key {
+            self.reciprocals = p
+                .mass
+                .iter()
+                .zip(&p.inertia)
+                .map(|(m, i)| [1.0 / m, 1.0 / i])
+                .collect();
+            self.update_positions(state);
+            self.cache_key = key;
+        }
         if state.neighbors.builds == 0 {
             state.neighbors.rebuild(&mut state.particles, &state.cell)?;
             self.rebuilds += 1;
@@ -188,7 +227,7 @@ impl Engine {
         if !state.forces_current {
             self.update_positions(state);
 
-            self.evaluate_forces(state).map_err(|e| match e {
+            self.forces_and_kick(state, None).map_err(|e| match e {
                 SimError::BlowUp {
                     subject,
                     value,
@@ -199,26 +238,52 @@ impl Engine {
                 )),
                 other => other,
             })?;
-            self.gather_forces(state, None);
             state.forces_current = true;
         }
         Ok(())
     }
 
+    /// Refreshes the bodies (positions, velocities, spins, radii) from the state.
     fn update_positions(&mut self, state: &SimState) {
         let h = state.cell.h;
-        self.r.resize(state.particles.len(), Vec2::zeros());
-        self.r
+        let p = &state.particles;
+        self.bodies.resize(p.len(), Body::default());
+        self.bodies
             .par_chunks_mut(PARTICLE_CHUNK)
-            .zip(state.particles.s.par_chunks(PARTICLE_CHUNK))
-            .for_each(|(r, s)| {
-                for (r, s) in r.iter_mut().zip(s) {
-                    *r = h * s;
+            .enumerate()
+            .for_each(|(chunk, bodies)| {
+                let base = chunk * PARTICLE_CHUNK;
+                for (k, b) in bodies.iter_mut().enumerate() {
+                    let q = base + k;
+                    *b = Body {
+                        r: h * p.s[q],
+                        v: p.v[q],
+                        omega: p.omega[q],
+                        radius: p.radius[q],
+                        inv_diameter: 0.5 / p.radius[q],
+                    };
                 }
             });
     }
 
-    fn evaluate_forces(&mut self, state: &mut SimState) -> SimResult<f64> {
+    /// Contact forces, net force and torque of every disk and, with `kick = Some((dt, M))`,
+    /// the second half kick `v' <- M (v' + dt/2 F/m)`, `omega += dt/2 T/I`.
+    ///
+    /// With one thread (or a packing of a single chunk) the pair loop accumulates net forces
+    /// directly; otherwise pairs are evaluated in parallel chunks and each disk gathers its
+    /// pairs in pair order. Both add the same terms in the same order: bit-identical results.
+    fn forces_and_kick(
+        &mut self,
+        state: &mut SimState,
+        kick: Option<(f64, Mat2)>,
+    ) -> SimResult<f64> {
+        let sequential = match self.force_path {
+            ForcePath::Auto => {
+                rayon::current_num_threads() == 1 || state.neighbors.pairs.len() <= PAIR_CHUNK
+            }
+            ForcePath::Accumulate => true,
+            ForcePath::Gather => false,
+        };
         let SimState {
             particles,
             cell,
@@ -228,23 +293,36 @@ impl Engine {
             dt,
             ..
         } = state;
-        self.force_on_j.resize(neighbors.pairs.len(), Vec2::zeros());
         let inputs = ForceInputs {
             law,
-            r: &self.r,
+            bodies: &self.bodies,
             h: &cell.h,
             l: &cell.l,
             dt: *dt,
         };
-        let worst = contact_forces(
-            &inputs,
-            particles,
-            &neighbors.pairs,
-            &mut neighbors.ut,
-            &mut neighbors.fnorm,
-            &mut neighbors.ftan,
-            &mut self.force_on_j,
-        );
+        let worst = if sequential {
+            self.acc.resize(particles.len(), Accumulated::default());
+            contact_forces_accumulate(
+                &inputs,
+                particles,
+                &neighbors.pairs,
+                &mut neighbors.ut,
+                &mut neighbors.fnorm,
+                &mut neighbors.ftan,
+                &mut self.acc,
+            )
+        } else {
+            self.force_on_j.resize(neighbors.pairs.len(), Vec2::zeros());
+            contact_forces(
+                &inputs,
+                particles,
+                &neighbors.pairs,
+                &mut neighbors.ut,
+                &mut neighbors.fnorm,
+                &mut neighbors.ftan,
+                &mut self.force_on_j,
+            )
+        };
         if worst.ratio.is_nan() || worst.ratio > self.limits.max_overlap {
             let p = neighbors.pairs[worst.pair];
             return Err(SimError::BlowUp {
@@ -259,22 +337,54 @@ impl Engine {
                 cause: "time step too large for the stiffness (lower c), a servo driving the cell too fast, or kappa too small for the pressure",
             });
         }
+        if sequential {
+            self.kick_accumulated(state, kick);
+        } else {
+            self.gather_forces(state, kick);
+        }
         Ok(worst.ratio)
     }
 
-    /// Net force and torque of every disk (fixed order); with `kick = Some((dt, M))` also the
-    /// second half kick `v' <- M (v' + dt/2 F/m)`, `omega += dt/2 T/I`.
-    fn gather_forces(&mut self, state: &mut SimState, kick: Option<(f64, Mat2)>) {
+    /// Torques from the accumulated tangential forces and the second half kick (sequential
+    /// path of [`Engine::forces_and_kick`]).
+    fn kick_accumulated(&mut self, state: &mut SimState, kick: Option<(f64, Mat2)>) {
         let Particles {
             radius,
-            mass,
-            inertia,
             v,
             omega,
             force,
             torque,
             ..
         } = &mut state.particles;
+        let per_disk = radius.iter().zip(&self.reciprocals);
+        let state_out = v
+            .iter_mut()
+            .zip(omega.iter_mut())
+            .zip(force.iter_mut().zip(torque.iter_mut()));
+        for ((a, (r, [inv_m, inv_i])), ((v, omega), (f, t))) in
+            self.acc.iter().zip(per_disk).zip(state_out)
+        {
+            *t = -r * a.ft_sum;
+            *f = a.force;
+            if let Some((dt, mk)) = kick {
+                *v = mk * (*v + a.force * (0.5 * dt * inv_m));
+                *omega += 0.5 * dt * *t * inv_i;
+            }
+        }
+    }
+
+    /// Net force and torque of every disk gathered in pair order (parallel path of
+    /// [`Engine::forces_and_kick`]), and the second half kick.
+    fn gather_forces(&mut self, state: &mut SimState, kick: Option<(f64, Mat2)>) {
+        let Particles {
+            radius,
+            v,
+            omega,
+            force,
+            torque,
+            ..
+        } = &mut state.particles;
+        let recip = &self.reciprocals;
         let ftan = &state.neighbors.ftan;
         let fj = &self.force_on_j;
         let g = &self.gather;
@@ -302,8 +412,9 @@ impl Engine {
                     force[k] = f;
                     torque[k] = t;
                     if let Some((dt, m)) = kick {
-                        v[k] = m * (v[k] + f * (0.5 * dt / mass[p]));
-                        omega[k] += 0.5 * dt * t / inertia[p];
+                        let [inv_m, inv_i] = recip[p];
+                        v[k] = m * (v[k] + f * (0.5 * dt * inv_m));
+                        omega[k] += 0.5 * dt * t * inv_i;
                     }
                 }
             });
@@ -328,8 +439,6 @@ impl Engine {
         let r_max = state.particles.max_radius();
         let (max_disp2, nan_at) = {
             let Particles {
-                mass,
-                inertia,
                 s,
                 v,
                 omega,
@@ -338,8 +447,8 @@ impl Engine {
                 ..
             } = &mut state.particles;
             let s_build = &state.neighbors.s_build;
-            let r = &mut self.r;
-            r.resize(s.len(), Vec2::zeros());
+            let recip = &self.reciprocals;
+            let r = &mut self.bodies;
             s.par_chunks_mut(PARTICLE_CHUNK)
                 .zip(v.par_chunks_mut(PARTICLE_CHUNK))
                 .zip(omega.par_chunks_mut(PARTICLE_CHUNK))
@@ -351,11 +460,15 @@ impl Engine {
                     let mut nan_at: Option<usize> = None;
                     for k in 0..s.len() {
                         let p = base + k;
-                        let vk = v[k] + (force[p] / mass[p] - l * v[k]) * (0.5 * dt);
+                        let [inv_m, inv_i] = recip[p];
+                        let vk = v[k] + (force[p] * inv_m - l * v[k]) * (0.5 * dt);
                         v[k] = vk;
-                        omega[k] += 0.5 * dt * torque[p] / inertia[p];
+                        omega[k] += 0.5 * dt * torque[p] * inv_i;
                         s[k] += h_mid_inv * vk * dt;
-                        r[k] = h1 * s[k];
+                        let body = &mut r[k];
+                        body.r = h1 * s[k];
+                        body.v = vk;
+                        body.omega = omega[k];
                         let d2 = (h1 * (s[k] - s_build[p])).norm_squared();
                         if d2.is_nan() || !omega[k].is_finite() {
                             nan_at.get_or_insert(p);
@@ -398,12 +511,11 @@ impl Engine {
             report.rebuilt = true;
         }
         // 3. contact detection and forces
-        report.worst_overlap = self.evaluate_forces(state)?;
-        // 4. integration, second half
+        // 4. integration, second half (fused with the force stage)
         let m = (Mat2::identity() + l * (0.5 * dt))
             .try_inverse()
             .unwrap_or_else(Mat2::identity);
-        self.gather_forces(state, Some((dt, m)));
+        report.worst_overlap = self.forces_and_kick(state, Some((dt, m)))?;
         state.step += 1;
         state.time += dt;
         // 5. kinetic-energy jump check

@@ -20,6 +20,7 @@
 use rayon::prelude::*;
 
 use crate::cell::{Mat2, Vec2};
+
 use crate::neighbors::Pair;
 use crate::params::ContactLaw;
 use crate::particles::Particles;
@@ -36,12 +37,43 @@ pub struct WorstOverlap {
     pub pair: usize,
 }
 
+/// What the pair loop reads of a disk, packed together for locality (one cache line per disk
+/// instead of one per array).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Body {
+    /// Physical position `r = H s` (length).
+    pub r: Vec2,
+    /// Fluctuating velocity (length/time).
+    pub v: Vec2,
+    /// Angular velocity (1/time).
+    pub omega: f64,
+    /// Radius (length).
+    pub radius: f64,
+    /// `1 / (2 R)`: overlaps are judged relative to the smaller diameter without a division.
+    pub inv_diameter: f64,
+}
+
+impl Body {
+    /// The bodies of all disks at the current configuration, `r = H s`.
+    pub fn collect(particles: &Particles, h: &Mat2) -> Vec<Body> {
+        (0..particles.len())
+            .map(|k| Body {
+                r: h * particles.s[k],
+                v: particles.v[k],
+                omega: particles.omega[k],
+                radius: particles.radius[k],
+                inv_diameter: 0.5 / particles.radius[k],
+            })
+            .collect()
+    }
+}
+
 /// Inputs of the force pass that are not per pair.
 pub struct ForceInputs<'a> {
     /// The contact law.
     pub law: &'a ContactLaw,
-    /// Physical positions `r = H s`.
-    pub r: &'a [Vec2],
+    /// Positions, velocities, spins and radii of the disks.
+    pub bodies: &'a [Body],
     /// Cell matrix.
     pub h: &'a Mat2,
     /// Velocity gradient.
@@ -50,8 +82,125 @@ pub struct ForceInputs<'a> {
     pub dt: f64,
 }
 
-/// Evaluates every pair; writes `F_N`, `F_T`, the force on `j` and updates `u_T`. Returns the
-/// worst overlap (for blow-up detection).
+/// What one pair evaluation produced.
+#[derive(Clone, Copy)]
+struct PairOutcome {
+    /// Force on `j` (on `i`: its opposite).
+    f: Vec2,
+    /// Normal force (>= 0).
+    f_n: f64,
+    /// Tangential force on `j` along `t`.
+    f_t: f64,
+    /// Overlap over the smaller diameter (0 when apart, infinite for NaN geometry).
+    ratio: f64,
+}
+
+/// Per-pass constants of the contact law.
+struct Kernel<'a> {
+    inp: &'a ForceInputs<'a>,
+    particles: &'a Particles,
+    a1: Vec2,
+    a2: Vec2,
+    frictional: bool,
+    damped: bool,
+    alpha_global: f64,
+    per_pair_alpha: bool,
+    inv_kt: f64,
+}
+
+impl<'a> Kernel<'a> {
+    fn new(inp: &'a ForceInputs<'a>, particles: &'a Particles) -> Self {
+        let law = inp.law;
+        Kernel {
+            inp,
+            particles,
+            a1: inp.h.column(0).into_owned(),
+            a2: inp.h.column(1).into_owned(),
+            frictional: law.mu > 0.0,
+            damped: law.zeta > 0.0,
+            alpha_global: law.alpha_global(),
+            per_pair_alpha: matches!(law.damping, crate::params::DampingModel::PerPairReducedMass),
+            inv_kt: 1.0 / law.kt,
+        }
+    }
+
+    /// The contact law on one pair; updates its tangential displacement `ut`. Written on
+    /// scalar components: this is the innermost loop of the engine.
+    #[inline(always)]
+    fn pair(&self, p: Pair, ut: &mut f64) -> PairOutcome {
+        let (inp, law) = (self.inp, self.inp.law);
+        let (bi, bj) = (&inp.bodies[p.i as usize], &inp.bodies[p.j as usize]);
+        let (n1, n2) = (p.n1 as f64, p.n2 as f64);
+        let lx = bj.r.x - bi.r.x + self.a1.x * n1 + self.a2.x * n2;
+        let ly = bj.r.y - bi.r.y + self.a1.y * n1 + self.a2.y * n2;
+        let sum = bi.radius + bj.radius;
+        let d2 = lx * lx + ly * ly;
+        if d2 >= sum * sum || d2.is_nan() {
+            *ut = 0.0;
+            return PairOutcome {
+                f: Vec2::zeros(),
+                f_n: 0.0,
+                f_t: 0.0,
+                ratio: if d2.is_nan() { f64::INFINITY } else { 0.0 },
+            };
+        }
+        let dist = d2.sqrt();
+        let inv = 1.0 / dist;
+        let (nx, ny) = (lx * inv, ly * inv);
+        let h = sum - dist;
+        let (l, v) = (inp.l, (bj.v - bi.v));
+        let dvx = v.x + l[(0, 0)] * lx + l[(0, 1)] * ly;
+        let dvy = v.y + l[(1, 0)] * lx + l[(1, 1)] * ly;
+        let mut f_n = law.kn * h;
+        if self.damped {
+            let alpha = if self.per_pair_alpha {
+                law.alpha(
+                    self.particles.mass[p.i as usize],
+                    self.particles.mass[p.j as usize],
+                )
+            } else {
+                self.alpha_global
+            };
+            f_n -= alpha * (dvx * nx + dvy * ny);
+        }
+        let f_n = f_n.max(0.0);
+        let mut f_t = 0.0;
+        if self.frictional {
+            // t = (-n_y, n_x)
+            let vt = -dvx * ny + dvy * nx - (bi.omega * bi.radius + bj.omega * bj.radius);
+            let mut u = *ut + vt * inp.dt;
+            f_t = -law.kt * u;
+            let bound = law.mu * f_n;
+            if f_t.abs() > bound {
+                f_t = bound.copysign(f_t);
+                u = -f_t * self.inv_kt;
+            }
+            *ut = u;
+        } else {
+            *ut = 0.0;
+        }
+        PairOutcome {
+            f: Vec2::new(nx * f_n - ny * f_t, ny * f_n + nx * f_t),
+            f_n,
+            f_t,
+            ratio: h * bi.inv_diameter.max(bj.inv_diameter),
+        }
+    }
+}
+
+#[inline]
+fn worse(a: WorstOverlap, b: WorstOverlap) -> WorstOverlap {
+    // exact and order-independent: larger ratio wins, ties by smaller pair index
+    if b.ratio > a.ratio || (b.ratio == a.ratio && b.pair < a.pair && b.ratio > 0.0) {
+        b
+    } else {
+        a
+    }
+}
+
+/// Evaluates every pair in parallel chunks; writes `F_N`, `F_T`, the force on `j` and
+/// updates `u_T`. Returns the worst overlap (for blow-up detection). Net forces are then
+/// gathered per disk by the caller, in pair order.
 pub fn contact_forces(
     inp: &ForceInputs<'_>,
     particles: &Particles,
@@ -61,12 +210,7 @@ pub fn contact_forces(
     ftan: &mut [f64],
     force_on_j: &mut [Vec2],
 ) -> WorstOverlap {
-    let law = inp.law;
-    let frictional = law.mu > 0.0;
-    let damped = law.zeta > 0.0;
-    let alpha_global = law.alpha_global();
-    let per_pair_alpha = matches!(law.damping, crate::params::DampingModel::PerPairReducedMass);
-    let (a1, a2) = (inp.h.column(0).into_owned(), inp.h.column(1).into_owned());
+    let kernel = Kernel::new(inp, particles);
     pairs
         .par_chunks(PAIR_CHUNK)
         .zip(ut.par_chunks_mut(PAIR_CHUNK))
@@ -77,75 +221,70 @@ pub fn contact_forces(
         .map(|(chunk, ((((pairs, ut), fnorm), ftan), fj))| {
             let mut worst = WorstOverlap::default();
             for k in 0..pairs.len() {
-                let p = pairs[k];
-                let (i, j) = (p.i as usize, p.j as usize);
-                let l = inp.r[j] - inp.r[i] + a1 * p.n1 as f64 + a2 * p.n2 as f64;
-                let (ri, rj) = (particles.radius[i], particles.radius[j]);
-                let sum = ri + rj;
-                let d2 = l.norm_squared();
-                if d2 >= sum * sum || d2.is_nan() {
-                    if d2.is_nan() {
-                        worst = WorstOverlap {
-                            ratio: f64::INFINITY,
-                            pair: chunk * PAIR_CHUNK + k,
-                        };
-                    }
-                    ut[k] = 0.0;
-                    fnorm[k] = 0.0;
-                    ftan[k] = 0.0;
-                    fj[k] = Vec2::zeros();
-                    continue;
-                }
-                let dist = d2.sqrt();
-                let n = l / dist;
-                let t = Vec2::new(-n.y, n.x);
-                let h = sum - dist;
-                let ratio = h / (2.0 * ri.min(rj));
-                if ratio > worst.ratio {
-                    worst = WorstOverlap {
-                        ratio,
+                let out = kernel.pair(pairs[k], &mut ut[k]);
+                fnorm[k] = out.f_n;
+                ftan[k] = out.f_t;
+                fj[k] = out.f;
+                worst = worse(
+                    worst,
+                    WorstOverlap {
+                        ratio: out.ratio,
                         pair: chunk * PAIR_CHUNK + k,
-                    };
-                }
-                let dv = particles.v[j] - particles.v[i] + inp.l * l;
-                let spin = particles.omega[i] * ri + particles.omega[j] * rj;
-                let mut f_n = law.kn * h;
-                if damped {
-                    let hdot = -dv.dot(&n);
-                    let alpha = if per_pair_alpha {
-                        law.alpha(particles.mass[i], particles.mass[j])
-                    } else {
-                        alpha_global
-                    };
-                    f_n += alpha * hdot;
-                }
-                let f_n = f_n.max(0.0);
-                let mut f_t = 0.0;
-                if frictional {
-                    let vt = dv.dot(&t) - spin;
-                    let mut u = ut[k] + vt * inp.dt;
-                    f_t = -law.kt * u;
-                    let bound = law.mu * f_n;
-                    if f_t.abs() > bound {
-                        f_t = bound.copysign(f_t);
-                        u = -f_t / law.kt;
-                    }
-                    ut[k] = u;
-                } else {
-                    ut[k] = 0.0;
-                }
-                fnorm[k] = f_n;
-                ftan[k] = f_t;
-                fj[k] = n * f_n + t * f_t;
+                    },
+                );
             }
             worst
         })
-        .reduce(WorstOverlap::default, |a, b| {
-            // exact and order-independent: larger ratio wins, ties by smaller pair index
-            if b.ratio > a.ratio || (b.ratio == a.ratio && b.pair < a.pair && b.ratio > 0.0) {
-                b
-            } else {
-                a
-            }
-        })
+        .reduce(WorstOverlap::default, worse)
+}
+
+/// Sequential variant: evaluates every pair and accumulates the net force and the sum of
+/// tangential forces of each disk directly, in pair order. Each disk then receives exactly the
+/// same sequence of additions as the per-disk gather of the parallel variant (zero
+/// contributions of separated pairs included), so both give bit-identical results.
+#[allow(clippy::too_many_arguments)]
+pub fn contact_forces_accumulate(
+    inp: &ForceInputs<'_>,
+    particles: &Particles,
+    pairs: &[Pair],
+    ut: &mut [f64],
+    fnorm: &mut [f64],
+    ftan: &mut [f64],
+    acc: &mut [Accumulated],
+) -> WorstOverlap {
+    let kernel = Kernel::new(inp, particles);
+    acc.iter_mut().for_each(|a| *a = Accumulated::default());
+    let mut worst = WorstOverlap::default();
+    for (k, ((&p, ut), (fnorm, ftan))) in pairs
+        .iter()
+        .zip(ut.iter_mut())
+        .zip(fnorm.iter_mut().zip(ftan.iter_mut()))
+        .enumerate()
+    {
+        let out = kernel.pair(p, ut);
+        *fnorm = out.f_n;
+        *ftan = out.f_t;
+        let ai = &mut acc[p.i as usize];
+        ai.force -= out.f;
+        ai.ft_sum += out.f_t;
+        let aj = &mut acc[p.j as usize];
+        aj.force += out.f;
+        aj.ft_sum += out.f_t;
+        if out.ratio > worst.ratio {
+            worst = WorstOverlap {
+                ratio: out.ratio,
+                pair: k,
+            };
+        }
+    }
+    worst
+}
+
+/// Net force and sum of tangential forces of one disk, accumulated in pair order.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Accumulated {
+    /// Net contact force.
+    pub force: Vec2,
+    /// Sum of the tangential forces of the disk's pairs (torque = -R * this).
+    pub ft_sum: f64,
 }

@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use dem_sim::forces::{ForceInputs, contact_forces};
+use dem_sim::forces::{Body, ForceInputs, contact_forces};
 use dem_sim::neighbors::Pair;
 use dem_sim::{Cell, Engine, Mat2, Vec2};
 
@@ -176,9 +176,18 @@ impl OnePair {
 
     fn eval(&mut self, law: &dem_sim::ContactLaw, l: &Mat2, dt: f64) {
         let h = Mat2::new(20.0, 0.0, 0.0, 20.0);
+        let bodies: Vec<Body> = (0..2)
+            .map(|k| Body {
+                r: self.r[k],
+                v: self.particles.v[k],
+                omega: self.particles.omega[k],
+                radius: self.particles.radius[k],
+                inv_diameter: 0.5 / self.particles.radius[k],
+            })
+            .collect();
         let inp = ForceInputs {
             law,
-            r: &self.r,
+            bodies: &bodies,
             h: &h,
             l,
             dt,

@@ -69,7 +69,7 @@ fn dense_energy_error(c: f64) -> f64 {
     s.forces_current = false;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     for v in s.particles.v.iter_mut() {
-        *v = Vec2::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5) * 1e-4;
+        *v = Vec2::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5) * 2e-5;
     }
     let mut engine = Engine::new();
     engine.ensure_ready(&mut s).unwrap();

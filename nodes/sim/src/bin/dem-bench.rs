@@ -1,0 +1,270 @@
+//! `dem-bench`: throughput of [`Engine::step`] on a packing read from a LAMMPS data file.
+//!
+//! Loads the packing (optionally tiled `K x K` periodically), builds the paper's contact law
+//! with the given stiffnesses, warms up untimed, then times `--steps` steps in a rayon pool of
+//! `--threads` threads, at rest (`L = 0`) or under a constant axial strain rate (`--deform`).
+//! Human-readable lines go to stderr; the last line of stdout is one JSON object:
+//! `{"particles", "steps", "threads", "seconds", "particle_steps_per_s",
+//! "contacts_per_particle", ...}`.
+//!
+//! `--calibrate-parallel` instead times a trivially parallel compute loop (a sum of square
+//! roots) on 1 thread and on `--threads` threads (all cores if `--threads 1`) and prints the
+//! speed-up, the ceiling against which the engine's own parallel speed-up can be judged.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail, ensure};
+use clap::Parser;
+use dem_sim::lammps::{self, MassConvention};
+use dem_sim::{Cell, ContactLaw, DampingModel, Engine, Mat2, Particles, SimState, Vec2};
+use rayon::prelude::*;
+
+#[derive(Parser)]
+#[command(about = "Time Engine::step on a LAMMPS packing (JSON summary on stdout)")]
+struct Args {
+    /// LAMMPS data file (atom_style sphere, 2D), e.g. ../shared/bench/dense5600.data.
+    #[arg(long, required_unless_present = "calibrate_parallel")]
+    data: Option<PathBuf>,
+    /// Timed steps.
+    #[arg(long, default_value_t = 2000)]
+    steps: u64,
+    /// Untimed warm-up steps before the timed ones.
+    #[arg(long, default_value_t = 100)]
+    warmup: u64,
+    /// Worker threads of the rayon pool.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Tile the packing K x K periodically (N -> K^2 N).
+    #[arg(long, default_value_t = 1)]
+    replicate: usize,
+    /// Normal stiffness K_N.
+    #[arg(long, default_value_t = 1e4)]
+    kn: f64,
+    /// Tangential stiffness K_T.
+    #[arg(long, default_value_t = 1e4)]
+    kt: f64,
+    /// Friction coefficient.
+    #[arg(long, default_value_t = 0.3)]
+    mu: f64,
+    /// Damping ratio zeta (global dashpot, mass of a disk of the mean diameter).
+    #[arg(long, default_value_t = 0.9)]
+    zeta: f64,
+    /// Time step.
+    #[arg(long, default_value_t = 5e-4)]
+    dt: f64,
+    /// Verlet skin (length).
+    #[arg(long, default_value_t = 0.1)]
+    skin: f64,
+    /// Deform the cell at a constant axial strain rate: L = diag(0, -rate).
+    #[arg(long)]
+    deform: bool,
+    /// Axial strain rate of --deform (1/time, compression positive).
+    #[arg(long, default_value_t = 1e-4)]
+    rate: f64,
+    /// Instead of the engine, time a trivially parallel loop on 1 and on --threads threads.
+    #[arg(long)]
+    calibrate_parallel: bool,
+    /// Elements of the --calibrate-parallel loop.
+    #[arg(long, default_value_t = 100_000_000)]
+    calibrate_elements: u64,
+}
+
+/// A JSON number (`null` for non-finite values).
+fn num(x: f64) -> String {
+    serde_json::Value::from(x).to_string()
+}
+
+fn pool(threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .with_context(|| format!("starting a pool of {threads} threads"))
+}
+
+/// Tiles a packing `k x k` times: `s' = (s + (a, b)) / k`, `H' = k H`, same radii, masses,
+/// velocities and spins.
+fn replicate(particles: &Particles, cell: &Cell, k: usize) -> Result<(Particles, Cell)> {
+    ensure!(k >= 1, "--replicate must be at least 1, got {k}");
+    if k == 1 {
+        return Ok((particles.clone(), cell.clone()));
+    }
+    let n = particles.len();
+    let total = n
+        .checked_mul(k * k)
+        .filter(|t| *t <= u32::MAX as usize)
+        .with_context(|| format!("{n} disks replicated {k} x {k} is too many"))?;
+    let inv = 1.0 / k as f64;
+    let mut s = Vec::with_capacity(total);
+    let (mut radius, mut mass) = (Vec::with_capacity(total), Vec::with_capacity(total));
+    let (mut v, mut omega) = (Vec::with_capacity(total), Vec::with_capacity(total));
+    for b in 0..k {
+        for a in 0..k {
+            let shift = Vec2::new(a as f64, b as f64);
+            s.extend(particles.s.iter().map(|s| (s + shift) * inv));
+            radius.extend_from_slice(&particles.radius);
+            mass.extend_from_slice(&particles.mass);
+            v.extend_from_slice(&particles.v);
+            omega.extend_from_slice(&particles.omega);
+        }
+    }
+    let mut big = Particles::with_masses(s, radius, mass)?;
+    big.v = v;
+    big.omega = omega;
+    Ok((big, Cell::from_matrix(cell.h * k as f64)))
+}
+
+fn load(args: &Args, path: &Path) -> Result<SimState> {
+    let packing = lammps::read(path, MassConvention::LammpsFile)
+        .with_context(|| format!("loading {}", path.display()))?;
+    let (particles, cell) = replicate(&packing.particles, &packing.cell, args.replicate)?;
+    ensure!(!particles.is_empty(), "{} holds no disks", path.display());
+    let d = particles.mean_diameter();
+    let law = ContactLaw {
+        kn: args.kn,
+        kt: args.kt,
+        mu: args.mu,
+        zeta: args.zeta,
+        typical_mass: std::f64::consts::PI * d * d / 4.0,
+        damping: DampingModel::Global,
+    };
+    let m_min = particles.min_mass();
+    let c = args.dt / (m_min / law.kn).sqrt();
+    let est = dem_sim::stability::estimate(&law, m_min);
+    let (lx, ly) = cell.heights();
+    eprintln!(
+        "packing: {} disks (replicated {k} x {k}), cell {lx:.3} x {ly:.3}, mean diameter {d:.4}, packing fraction {:.4}",
+        particles.len(),
+        particles.solid_area() / cell.area(),
+        k = args.replicate,
+    );
+    eprintln!(
+        "law: kn {:e}, kt {:e}, mu {}, zeta {}, typical mass {:.4}, alpha_N {:.4}",
+        law.kn,
+        law.kt,
+        law.mu,
+        law.zeta,
+        law.typical_mass,
+        law.alpha_global()
+    );
+    eprintln!(
+        "time step: dt {:e} = c sqrt(m_min/kn) with c = {c:.4} (m_min {m_min:.4}); stability estimate c_limit {:.4} (tangential {:.4}, normal {:.4})",
+        args.dt, est.c_limit, est.c_tangential, est.c_normal
+    );
+    if c > est.c_limit {
+        eprintln!("warning: c is above the estimated stability limit");
+    }
+    SimState::new(particles, cell, law, args.dt, args.skin).context("building the state")
+}
+
+fn bench(args: &Args, path: &Path) -> Result<()> {
+    ensure!(args.steps > 0, "--steps must be positive");
+    ensure!(args.threads > 0, "--threads must be positive");
+    let mut state = load(args, path)?;
+    let n = state.particles.len();
+    let l = if args.deform {
+        ensure!(args.rate.is_finite(), "--rate must be finite");
+        Mat2::new(0.0, 0.0, 0.0, -args.rate)
+    } else {
+        Mat2::zeros()
+    };
+    let pool = pool(args.threads)?;
+    let mut engine = Engine::new();
+    let (seconds, rebuilds) = pool.install(|| -> Result<(f64, u64)> {
+        engine.ensure_ready(&mut state)?;
+        for _ in 0..args.warmup {
+            engine.step(&mut state, &l)?;
+        }
+        let rebuilds0 = engine.rebuilds;
+        let start = Instant::now();
+        for _ in 0..args.steps {
+            engine.step(&mut state, &l)?;
+        }
+        Ok((start.elapsed().as_secs_f64(), engine.rebuilds - rebuilds0))
+    })?;
+    let rate = (n as f64 * args.steps as f64) / seconds;
+    let contacts = state.neighbors.contacts() as f64 / n as f64;
+    let pairs = state.neighbors.pairs.len() as f64 / n as f64;
+    eprintln!(
+        "{} steps x {n} disks on {} thread(s){}: {seconds:.3} s, {rate:.4e} particle-steps/s, {:.1} ns per particle-step",
+        args.steps,
+        args.threads,
+        if args.deform {
+            format!(" (deforming, rate {:e})", args.rate)
+        } else {
+            String::new()
+        },
+        1e9 / rate
+    );
+    eprintln!(
+        "{rebuilds} neighbour-list rebuilds (every {:.1} steps); {contacts:.3} contacts and {pairs:.3} candidate pairs per disk",
+        args.steps as f64 / rebuilds.max(1) as f64
+    );
+    println!(
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"deform\":{},\"pairs_per_particle\":{}}}",
+        args.steps,
+        args.threads,
+        num(seconds),
+        num(rate),
+        num(contacts),
+        args.deform,
+        num(pairs),
+    );
+    Ok(())
+}
+
+/// Seconds for one parallel sum of `sqrt(i)` over `0..elements` (best of 3) and the sum.
+fn sqrt_sum(threads: usize, elements: u64) -> Result<(f64, f64)> {
+    let pool = pool(threads)?;
+    let mut best = f64::INFINITY;
+    let mut sum = 0.0;
+    for _ in 0..3 {
+        let start = Instant::now();
+        sum = pool.install(|| {
+            (0..elements as usize)
+                .into_par_iter()
+                .with_min_len(1 << 16)
+                .map(|i| (i as f64).sqrt())
+                .sum::<f64>()
+        });
+        best = best.min(start.elapsed().as_secs_f64());
+    }
+    Ok((best, std::hint::black_box(sum)))
+}
+
+fn calibrate(args: &Args) -> Result<()> {
+    let threads = if args.threads > 1 {
+        args.threads
+    } else {
+        std::thread::available_parallelism().map_or(2, |n| n.get())
+    };
+    if threads < 2 {
+        bail!("--calibrate-parallel needs at least 2 threads (machine reports 1 core)");
+    }
+    let elements = args.calibrate_elements;
+    ensure!(elements > 0, "--calibrate-elements must be positive");
+    let (t1, s1) = sqrt_sum(1, elements)?;
+    let (tn, sn) = sqrt_sum(threads, elements)?;
+    let speedup = t1 / tn;
+    eprintln!(
+        "trivially parallel sqrt sum over {elements} elements: 1 thread {t1:.4} s, {threads} threads {tn:.4} s, speed-up {speedup:.3} (sums {s1:.6e}, {sn:.6e})"
+    );
+    println!(
+        "{{\"calibrate\":\"sqrt_sum\",\"elements\":{elements},\"threads\":{threads},\"seconds_1\":{},\"seconds_n\":{},\"speedup\":{}}}",
+        num(t1),
+        num(tn),
+        num(speedup)
+    );
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    if args.calibrate_parallel {
+        return calibrate(&args);
+    }
+    let Some(path) = args.data.clone() else {
+        bail!("--data is required");
+    };
+    bench(&args, &path)
+}
