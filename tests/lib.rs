@@ -36,3 +36,91 @@ pub fn q_over_p_at(curve: &[Sample], eps22: f64) -> Option<f64> {
         })
     })
 }
+
+/// Path of a node binary of the workspace (built by `cargo test --workspace`, or by
+/// `cargo build --release -p dem-bus`), next to the test executable's directory.
+pub fn node_binary(name: &str) -> std::path::PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .expect("target directory");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: build the nodes first (cargo build --release -p dem-bus)",
+        path.display()
+    );
+    path
+}
+
+/// A child process killed (SIGKILL) and reaped when dropped, so a failing test leaves no
+/// process behind.
+pub struct Child(pub std::process::Child);
+
+impl Child {
+    /// Spawns `program args`, stdout piped, stderr inherited.
+    pub fn spawn(program: &std::path::Path, args: &[&str]) -> Self {
+        let child = std::process::Command::new(program)
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawning {}: {e}", program.display()));
+        Child(child)
+    }
+
+    /// Sends SIGKILL and waits.
+    pub fn kill(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+
+    /// Asks the process to stop (SIGTERM, which the nodes handle by finishing cleanly) and
+    /// waits up to `grace`; kills it if it is still there.
+    pub fn terminate(&mut self, grace: std::time::Duration) {
+        let pid = self.0.id().to_string();
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", &pid])
+            .status();
+        let start = std::time::Instant::now();
+        while start.elapsed() < grace {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        self.kill();
+    }
+
+    /// Waits for exit (with a deadline) and returns (success, stdout).
+    pub fn finish(mut self, deadline: std::time::Duration) -> (bool, String) {
+        use std::io::Read;
+        let start = std::time::Instant::now();
+        loop {
+            match self.0.try_wait() {
+                Ok(Some(status)) => {
+                    let mut out = String::new();
+                    if let Some(mut s) = self.0.stdout.take() {
+                        let _ = s.read_to_string(&mut out);
+                    }
+                    return (status.success(), out);
+                }
+                Ok(None) if start.elapsed() < deadline => {
+                    std::thread::sleep(std::time::Duration::from_millis(20))
+                }
+                _ => {
+                    self.kill();
+                    panic!("process did not finish within {deadline:?}");
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            self.kill();
+        }
+    }
+}

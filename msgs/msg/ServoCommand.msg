@@ -20,3 +20,7 @@ float64[3] targets
 float64[3] strain_rate
 # Velocity gradient to apply, L = -strain_rate (symmetric), row-major [L11, L12, L21, L22], 1/t0.
 float64[4] velocity_gradient
+# The law's internal state after computing this command, per component [11, 22, 12], so that a
+# replacement servo of the same law can take it over: for "pi" the integral of the stress error
+# (force/length * t0), for "parrinello_rahman" the cell strain rate (1/t0). Finite.
+float64[3] law_state

@@ -1,8 +1,9 @@
 //! `dem_msgs`: the message package of the DEM node system.
 //!
-//! - **Zero-copy payloads** for iceoryx2 ([`CellState`], [`ServoCommand`], [`SnapshotHeader`]
-//!   with `[ParticleRecord]` / `[ContactRecord]` slices, the job protocol [`JobRequest`],
-//!   [`JobProgress`], [`JobResult`], the heartbeat [`NodeState`] and [`Event`]): `#[repr(C)]`,
+//! - **Zero-copy payloads** for iceoryx2 ([`CellState`], the servo lock step [`ServoInput`] and
+//!   [`ServoCommand`], [`SnapshotHeader`] with `[ParticleRecord]` / `[ContactRecord]` slices,
+//!   the job protocol [`JobRequest`], [`JobProgress`], [`JobResult`], the heartbeat
+//!   [`NodeState`] and [`Event`]): `#[repr(C)]`,
 //!   no pointers, no padding (explicit `_reserved` fields, always zero), with an explicit
 //!   iceoryx2 type name equal to the ROS 2 type name (`dem_msgs/msg/CellState`).
 //! - **ROS 2 definitions**: the `.msg` files of package `dem_msgs` (in `msgs/msg/`), embedded,
@@ -38,5 +39,5 @@ pub use snapshot::{ContactSnapshot, ParticleSnapshot};
 pub use strings::{ByteBuf, NulString};
 pub use types::{
     CellState, ContactRecord, Event, Header, JobProgress, JobRequest, JobResult, NodeState,
-    ParticleRecord, ServoCommand, SnapshotHeader, wall_clock_ns,
+    ParticleRecord, ServoCommand, ServoInput, SnapshotHeader, wall_clock_ns,
 };

@@ -17,6 +17,8 @@ pub const MAX_TOPIC_LEN: usize = 252;
 pub mod topics {
     /// [`CellState`](crate::CellState), published by the sim after every control period.
     pub const CELL_STATE: &str = "cell_state";
+    /// [`ServoInput`](crate::ServoInput), published by the sim at every control boundary.
+    pub const SERVO_INPUT: &str = "servo_input";
     /// [`ServoCommand`](crate::ServoCommand), published by the servo.
     pub const SERVO_COMMAND: &str = "servo_command";
     /// Particle snapshots: `[ParticleRecord]` with a [`SnapshotHeader`](crate::SnapshotHeader).

@@ -10,7 +10,7 @@ use crate::snapshot::{ContactSnapshot, ParticleSnapshot};
 use crate::strings::NulString;
 use crate::types::{
     CellState, ContactRecord, Event, Header, JobProgress, JobRequest, JobResult, NodeState,
-    ParticleRecord, ServoCommand, SnapshotHeader,
+    ParticleRecord, ServoCommand, ServoInput, SnapshotHeader,
 };
 use crate::wire::{self, Dec, Decode};
 
@@ -34,6 +34,10 @@ pub const DEFINITIONS: &[(&str, &str)] = &[
     (
         "dem_msgs/msg/ServoCommand",
         include_str!("../msg/ServoCommand.msg"),
+    ),
+    (
+        "dem_msgs/msg/ServoInput",
+        include_str!("../msg/ServoInput.msg"),
     ),
     (
         "dem_msgs/msg/ParticleRecord",
@@ -289,6 +293,7 @@ impl From<&ServoCommand> for wire::ServoCommand {
             targets: m.targets,
             strain_rate: m.strain_rate,
             velocity_gradient: m.velocity_gradient,
+            law_state: m.law_state,
         }
     }
 }
@@ -303,9 +308,51 @@ impl TryFrom<wire::ServoCommand> for ServoCommand {
             targets: w.targets,
             strain_rate: w.strain_rate,
             velocity_gradient: w.velocity_gradient,
+            law_state: w.law_state,
             ..ServoCommand::default()
         };
         put("ServoCommand", "law", &mut m.law, &w.law)?;
+        m.validate()?;
+        Ok(m)
+    }
+}
+
+impl From<&ServoInput> for wire::ServoInput {
+    fn from(m: &ServoInput) -> Self {
+        wire::ServoInput {
+            header: (&m.header).into(),
+            period: m.period,
+            stress: m.stress,
+            targets: m.targets,
+            handover_state: m.handover_state,
+            sequence: m.sequence,
+            modes: m.modes,
+            handover_valid: m.has_handover(),
+            handover_law: m.handover_law.to_string_lossy(),
+        }
+    }
+}
+
+impl TryFrom<wire::ServoInput> for ServoInput {
+    type Error = MsgError;
+    fn try_from(w: wire::ServoInput) -> Result<Self, MsgError> {
+        let mut m = ServoInput {
+            header: (&w.header).into(),
+            period: w.period,
+            stress: w.stress,
+            targets: w.targets,
+            handover_state: w.handover_state,
+            sequence: w.sequence,
+            modes: w.modes,
+            handover_valid: u8::from(w.handover_valid),
+            ..ServoInput::default()
+        };
+        put(
+            "ServoInput",
+            "handover_law",
+            &mut m.handover_law,
+            &w.handover_law,
+        )?;
         m.validate()?;
         Ok(m)
     }
@@ -637,6 +684,7 @@ ros_message! {
     Header [];
     CellState ["dem_msgs/msg/Header"];
     ServoCommand ["dem_msgs/msg/Header"];
+    ServoInput ["dem_msgs/msg/Header"];
     ParticleRecord [];
     ContactRecord [];
     SnapshotHeader ["dem_msgs/msg/Header"];

@@ -146,6 +146,21 @@ pub struct ServoCommand {
     /// Velocity gradient to apply, `L = -strain_rate` (symmetric), row-major
     /// `[L11, L12, L21, L22]`, 1/t0.
     pub velocity_gradient: [f64; 4],
+    /// The law's internal state after computing this command, per component `[11, 22, 12]`,
+    /// so that a replacement servo of the same law can take it over (the simulator hands it
+    /// back as [`ServoInput::handover_state`]). For the PI law the integral of the stress
+    /// error, stress*t0 (force/length * t0); for the Parrinello-Rahman law the cell strain
+    /// rate, 1/t0. Finite.
+    pub law_state: [f64; 3],
+}
+
+/// The control modes `[11, 22, 12]` of `modes`, errors naming `ty.modes[i]`.
+fn servo_modes(ty: &'static str, modes: &[u8; 3]) -> Result<[ServoMode; 3], MsgError> {
+    let mut out = [ServoMode::StrainRate; 3];
+    for (i, (&m, o)) in modes.iter().zip(&mut out).enumerate() {
+        *o = ServoMode::try_from(m).map_err(|e| e.nested(ty, &format!("modes[{i}]")))?;
+    }
+    Ok(out)
 }
 
 impl ServoCommand {
@@ -173,12 +188,7 @@ impl ServoCommand {
 
     /// The control modes.
     pub fn modes(&self) -> Result<[ServoMode; 3], MsgError> {
-        let c = Check { ty: "ServoCommand" };
-        let mut out = [ServoMode::StrainRate; 3];
-        for (i, (&m, o)) in self.modes.iter().zip(&mut out).enumerate() {
-            *o = ServoMode::try_from(m).map_err(|e| e.nested(c.ty, &format!("modes[{i}]")))?;
-        }
-        Ok(out)
+        servo_modes("ServoCommand", &self.modes)
     }
 
     /// Sets the control modes.
@@ -186,8 +196,8 @@ impl ServoCommand {
         self.modes = modes.map(ServoMode::code);
     }
 
-    /// Checks the header, the law name, the modes, that every float is finite and that
-    /// `velocity_gradient` is exactly `-strain_rate` ([`ServoCommand::velocity_gradient_of`]).
+    /// Checks the header, the law name, the modes, that every float (`law_state` included) is
+    /// finite and that `velocity_gradient` is exactly `-strain_rate` ([`ServoCommand::velocity_gradient_of`]).
     pub fn validate(&self) -> Result<(), MsgError> {
         let c = Check { ty: "ServoCommand" };
         self.header
@@ -199,6 +209,7 @@ impl ServoCommand {
         c.finite_all("targets", &self.targets)?;
         c.finite_all("strain_rate", &self.strain_rate)?;
         c.finite_all("velocity_gradient", &self.velocity_gradient)?;
+        c.finite_all("law_state", &self.law_state)?;
         let expected = Self::velocity_gradient_of(self.strain_rate);
         if self.velocity_gradient != expected {
             return Err(c.err(
@@ -209,6 +220,102 @@ impl ServoCommand {
                 )),
             ));
         }
+        Ok(())
+    }
+}
+
+/// What the simulator sends the servo at every control boundary of the lock step: the measured
+/// stress, the targets, the length of the coming control period and the state of the law that
+/// produced the last applied command (for a replacement servo to take over).
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("dem_msgs/msg/ServoInput")]
+pub struct ServoInput {
+    /// The control boundary: `header.step` is its step, `header.time` the simulation time
+    /// (t0).
+    pub header: Header,
+    /// Duration of the coming control period, t0; finite and > 0.
+    pub period: f64,
+    /// Measured stress `[s11, s22, s12]`, force/length, compression positive.
+    pub stress: [f64; 3],
+    /// Target per component `[11, 22, 12]`: a strain rate (1/t0) where the mode is strain
+    /// rate, a stress (force/length) where it is stress. Compression positive.
+    pub targets: [f64; 3],
+    /// The [`ServoCommand::law_state`] of the last command the simulator applied (zeros if
+    /// none); its unit is the law's (stress*t0 for `pi`, 1/t0 for `parrinello_rahman`).
+    pub handover_state: [f64; 3],
+    /// Boundaries published by this simulator run, counted from 0 (for duplicate detection).
+    pub sequence: u64,
+    /// Control mode per component `[11, 22, 12]`: 0 = strain rate, 1 = stress
+    /// ([`ServoMode`], the codes of [`ServoCommand::modes`]).
+    pub modes: [u8; 3],
+    /// 1 if `handover_state` and `handover_law` are meaningful, else 0.
+    pub handover_valid: u8,
+    /// Always zero.
+    pub _reserved: [u8; 4],
+    /// Registry name of the law that produced `handover_state` (empty if none), at most 32
+    /// bytes of UTF-8. See [`ServoInput::handover_law`] and [`ServoInput::set_handover_law`].
+    pub handover_law: NulString<32>,
+}
+
+impl ServoInput {
+    /// The control modes.
+    pub fn modes(&self) -> Result<[ServoMode; 3], MsgError> {
+        servo_modes("ServoInput", &self.modes)
+    }
+
+    /// Sets the control modes.
+    pub fn set_modes(&mut self, modes: [ServoMode; 3]) {
+        self.modes = modes.map(ServoMode::code);
+    }
+
+    /// Registry name of the law that produced `handover_state` (empty if none).
+    pub fn handover_law(&self) -> Result<&str, MsgError> {
+        Check { ty: "ServoInput" }.wrap("handover_law", self.handover_law.as_str())
+    }
+
+    /// Sets the handover law's registry name; fails if longer than 32 bytes or containing NUL.
+    pub fn set_handover_law(&mut self, law: &str) -> Result<(), MsgError> {
+        Check { ty: "ServoInput" }.wrap("handover_law", self.handover_law.set(law))
+    }
+
+    /// Whether `handover_state` and `handover_law` are meaningful.
+    pub fn has_handover(&self) -> bool {
+        self.handover_valid != 0
+    }
+
+    /// Sets the handover from the last applied command: `handover_law` = its law,
+    /// `handover_state` = its `law_state`, `handover_valid` = 1. Fails (leaving the message
+    /// unchanged) if the law name is longer than 32 bytes or contains NUL.
+    pub fn set_handover(&mut self, law: &str, state: [f64; 3]) -> Result<(), MsgError> {
+        self.set_handover_law(law)?;
+        self.handover_state = state;
+        self.handover_valid = 1;
+        Ok(())
+    }
+
+    /// Clears the handover: empty law, zero state, `handover_valid` = 0.
+    pub fn clear_handover(&mut self) {
+        self.handover_law = NulString::empty();
+        self.handover_state = [0.0; 3];
+        self.handover_valid = 0;
+    }
+
+    /// Checks the header, `period` finite and > 0, that every other float is finite, the
+    /// modes, `handover_valid` 0 or 1, the reserved bytes and the handover law name.
+    pub fn validate(&self) -> Result<(), MsgError> {
+        let c = Check { ty: "ServoInput" };
+        self.header
+            .validate()
+            .map_err(|e| e.nested(c.ty, "header"))?;
+        c.positive("period", self.period)?;
+        c.finite_all("stress", &self.stress)?;
+        c.finite_all("targets", &self.targets)?;
+        c.finite_all("handover_state", &self.handover_state)?;
+        self.modes()?;
+        c.flag("handover_valid", self.handover_valid)?;
+        c.reserved("_reserved", &self._reserved)?;
+        self.handover_law()?;
         Ok(())
     }
 }
@@ -766,7 +873,8 @@ const _: () = {
     use std::mem::{align_of, size_of};
     assert!(size_of::<Header>() == 24);
     assert!(size_of::<CellState>() == 224);
-    assert!(size_of::<ServoCommand>() == 152);
+    assert!(size_of::<ServoCommand>() == 176);
+    assert!(size_of::<ServoInput>() == 152);
     assert!(size_of::<ParticleRecord>() == 80);
     assert!(size_of::<ContactRecord>() == 64);
     assert!(size_of::<SnapshotHeader>() == 64);
@@ -777,4 +885,6 @@ const _: () = {
     assert!(size_of::<Event>() == 288);
     assert!(align_of::<CellState>() == 8);
     assert!(align_of::<ContactRecord>() == 8);
+    assert!(align_of::<ServoCommand>() == 8);
+    assert!(align_of::<ServoInput>() == 8);
 };

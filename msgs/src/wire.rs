@@ -145,6 +145,20 @@ wire_struct! {
         targets: [f64; 3],
         strain_rate: [f64; 3],
         velocity_gradient: [f64; 4],
+        law_state: [f64; 3],
+    }
+
+    /// `dem_msgs/msg/ServoInput`.
+    ServoInput {
+        header: Header,
+        period: f64,
+        stress: [f64; 3],
+        targets: [f64; 3],
+        handover_state: [f64; 3],
+        sequence: u64,
+        modes: [u8; 3],
+        handover_valid: bool,
+        handover_law: String,
     }
 
     /// `dem_msgs/msg/ParticleRecord`.

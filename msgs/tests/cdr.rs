@@ -25,6 +25,10 @@ fn every_type_round_trips_with_fixed_values() {
     round_trip(&header());
     round_trip(&cell_state());
     round_trip(&servo_command());
+    round_trip(&servo_input());
+    let mut m = servo_input();
+    m.clear_handover();
+    round_trip(&m);
     round_trip(&particle(3));
     round_trip(&contact(1));
     round_trip(&snapshot_header());
@@ -42,6 +46,11 @@ fn strings_at_their_limits_round_trip() {
     let mut c = servo_command();
     c.set_law(&"é".repeat(16)).unwrap();
     round_trip(&c);
+    let mut m = servo_input();
+    m.set_handover_law(&"λ".repeat(16)).unwrap();
+    round_trip(&m);
+    m.set_handover_law(&"p".repeat(32)).unwrap();
+    round_trip(&m);
     let mut e = event();
     e.set_text(&"x".repeat(256)).unwrap();
     round_trip(&e);
@@ -62,6 +71,8 @@ proptest! {
     fn cell_state_round_trips(m in arb_cell_state()) { round_trip(&m); }
     #[test]
     fn servo_command_round_trips(m in arb_servo_command()) { round_trip(&m); }
+    #[test]
+    fn servo_input_round_trips(m in arb_servo_input()) { round_trip(&m); }
     #[test]
     fn particle_record_round_trips(m in arb_particle()) { round_trip(&m); }
     #[test]
@@ -155,7 +166,33 @@ fn servo_command_string_and_alignment_padding() {
     assert_eq!(f64_at(b, 48), m.targets[0]);
     assert_eq!(f64_at(b, 72), m.strain_rate[0]);
     assert_eq!(f64_at(b, 96), m.velocity_gradient[0]);
-    assert_eq!(b.len(), 128);
+    for k in 0..3 {
+        assert_eq!(f64_at(b, 128 + 8 * k), m.law_state[k]);
+    }
+    assert_eq!(b.len(), 152);
+}
+
+#[test]
+fn servo_input_bytes_are_xcdr1_of_the_msg() {
+    let m = servo_input();
+    let bytes = m.to_cdr();
+    let b = &bytes[4..];
+    assert_eq!(u64_at(b, 8), m.header.step);
+    assert_eq!(f64_at(b, 16), m.header.time);
+    assert_eq!(f64_at(b, 24), m.period);
+    for k in 0..3 {
+        assert_eq!(f64_at(b, 32 + 8 * k), m.stress[k]);
+        assert_eq!(f64_at(b, 56 + 8 * k), m.targets[k]);
+        assert_eq!(f64_at(b, 80 + 8 * k), m.handover_state[k]);
+    }
+    assert_eq!(u64_at(b, 104), m.sequence);
+    // uint8[3] modes, bool handover_valid, then the string (uint32 length aligned to 4)
+    assert_eq!(&b[112..115], &m.modes);
+    assert_eq!(b[115], 1);
+    let law = b"parrinello_rahman\0";
+    assert_eq!(u32_at(b, 116) as usize, law.len());
+    assert_eq!(&b[120..120 + law.len()], law);
+    assert_eq!(b.len(), 120 + law.len());
 }
 
 #[test]
@@ -325,6 +362,7 @@ fn schema_driven_decoder_reads_every_type() {
     schema_decode::<_, wire::Header>(&header());
     schema_decode::<_, wire::CellState>(&cell_state());
     schema_decode::<_, wire::ServoCommand>(&servo_command());
+    schema_decode::<_, wire::ServoInput>(&servo_input());
     schema_decode::<_, wire::ParticleRecord>(&particle(2));
     schema_decode::<_, wire::ContactRecord>(&contact(1));
     schema_decode::<_, wire::SnapshotHeader>(&snapshot_header());
@@ -364,6 +402,12 @@ fn big_endian_payloads_decode() {
         cdr_encoding::to_vec::<_, byteorder::BigEndian>(&wire::ServoCommand::from(&m)).unwrap(),
     );
     assert_eq!(ServoCommand::from_cdr(&bytes).unwrap(), m);
+    let m = servo_input();
+    let mut bytes = vec![0x00, 0x00, 0x00, 0x00];
+    bytes.extend(
+        cdr_encoding::to_vec::<_, byteorder::BigEndian>(&wire::ServoInput::from(&m)).unwrap(),
+    );
+    assert_eq!(ServoInput::from_cdr(&bytes).unwrap(), m);
 }
 
 // ---- schemas ----
@@ -413,6 +457,7 @@ fn schema_text_contains_every_nested_definition() {
     check_schema::<Header>();
     check_schema::<CellState>();
     check_schema::<ServoCommand>();
+    check_schema::<ServoInput>();
     check_schema::<ParticleRecord>();
     check_schema::<ContactRecord>();
     check_schema::<SnapshotHeader>();
@@ -434,7 +479,12 @@ fn schema_text_contains_every_nested_definition() {
 #[test]
 fn type_names_and_definitions_agree() {
     assert_eq!(CellState::TYPE_NAME, "dem_msgs/msg/CellState");
-    assert_eq!(DEFINITIONS.len(), 13);
+    assert_eq!(DEFINITIONS.len(), 14);
+    assert_eq!(ServoInput::TYPE_NAME, "dem_msgs/msg/ServoInput");
+    assert_eq!(
+        ServoInput::definition(),
+        definition_of("dem_msgs/ServoInput").unwrap()
+    );
     for (name, text) in DEFINITIONS {
         assert_eq!(definition_of(name), Some(*text));
         let short = name.replace("/msg/", "/");
@@ -536,6 +586,32 @@ fn decoded_values_are_validated() {
     assert_eq!(e.field_path(), Some("law"), "{e}");
     assert!(e.to_string().contains("limit is 32 bytes"), "{e}");
 
+    let mut w = wire::ServoCommand::from(&servo_command());
+    w.law_state[1] = f64::NAN;
+    let mut b = ENCAPSULATION_CDR_LE.to_vec();
+    b.extend(cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&w).unwrap());
+    let e = ServoCommand::from_cdr(&b).unwrap_err();
+    assert_eq!(e.field_path(), Some("law_state[1]"), "{e}");
+
+    let mut w = wire::ServoInput::from(&servo_input());
+    w.period = 0.0;
+    let mut b = ENCAPSULATION_CDR_LE.to_vec();
+    b.extend(cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&w).unwrap());
+    let e = ServoInput::from_cdr(&b).unwrap_err();
+    assert_eq!(e.field_path(), Some("period"), "{e}");
+    assert!(e.to_string().starts_with("ServoInput.period:"), "{e}");
+    let mut w = wire::ServoInput::from(&servo_input());
+    w.handover_law = "x".repeat(33);
+    let mut b = ENCAPSULATION_CDR_LE.to_vec();
+    b.extend(cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&w).unwrap());
+    let e = ServoInput::from_cdr(&b).unwrap_err();
+    assert_eq!(e.field_path(), Some("handover_law"), "{e}");
+    // a bool handover_valid that is neither 0 nor 1
+    let mut b = servo_input().to_cdr();
+    b[4 + 115] = 2;
+    let e = ServoInput::from_cdr(&b).unwrap_err();
+    assert_eq!(e.field_path(), Some("handover_valid"), "{e}");
+
     let mut w = wire::ContactSnapshot::from(&contact_snapshot());
     w.contacts[2].normal_force = -1.0;
     let mut b = ENCAPSULATION_CDR_LE.to_vec();
@@ -562,6 +638,7 @@ fn no_panic_on(bytes: &[u8]) {
     let _ = Header::from_cdr(bytes);
     let _ = CellState::from_cdr(bytes);
     let _ = ServoCommand::from_cdr(bytes);
+    let _ = ServoInput::from_cdr(bytes);
     let _ = ParticleRecord::from_cdr(bytes);
     let _ = ContactRecord::from_cdr(bytes);
     let _ = SnapshotHeader::from_cdr(bytes);
@@ -588,12 +665,13 @@ proptest! {
 
     /// Corrupting bytes of valid payloads never panics either.
     #[test]
-    fn corrupted_payloads_never_panic(pick in 0usize..5, flips in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..6)) {
+    fn corrupted_payloads_never_panic(pick in 0usize..6, flips in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..6)) {
         let mut b = match pick {
             0 => cell_state().to_cdr(),
             1 => servo_command().to_cdr(),
             2 => particle_snapshot().to_cdr(),
             3 => contact_snapshot().to_cdr(),
+            4 => servo_input().to_cdr(),
             _ => job_request().to_cdr(),
         };
         for (at, v) in flips {

@@ -69,6 +69,24 @@ fn servo_command_is_padding_free() {
         targets,
         strain_rate,
         velocity_gradient,
+        law_state,
+    });
+    assert_eq!(n, 176);
+}
+
+#[test]
+fn servo_input_is_padding_free() {
+    let n = assert_padding_free!(ServoInput {
+        header,
+        period,
+        stress,
+        targets,
+        handover_state,
+        sequence,
+        modes,
+        handover_valid,
+        _reserved,
+        handover_law,
     });
     assert_eq!(n, 152);
 }
@@ -187,6 +205,7 @@ fn iceoryx2_type_names_are_the_ros_type_names() {
     same::<Header>();
     same::<CellState>();
     same::<ServoCommand>();
+    same::<ServoInput>();
     same::<ParticleRecord>();
     same::<ContactRecord>();
     same::<SnapshotHeader>();
@@ -214,6 +233,7 @@ fn samples_are_valid() {
     header().validate().unwrap();
     cell_state().validate().unwrap();
     servo_command().validate().unwrap();
+    servo_input().validate().unwrap();
     particle(0).validate().unwrap();
     contact(0).validate().unwrap();
     snapshot_header().validate().unwrap();
@@ -433,6 +453,104 @@ fn servo_command_consistency() {
     let (path, text) = field_err(c.validate());
     assert_eq!(path, "header.time");
     assert!(text.starts_with("ServoCommand.header.time"), "{text}");
+    for k in 0..3 {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let mut c = servo_command();
+            c.law_state[k] = bad;
+            let (path, text) = field_err(c.validate());
+            assert_eq!(path, format!("law_state[{k}]"), "{text}");
+            assert!(
+                text.starts_with(&format!("ServoCommand.law_state[{k}]: ")),
+                "{text}"
+            );
+        }
+    }
+}
+
+#[test]
+fn servo_input_validation() {
+    type Setter = fn(&mut ServoInput, f64);
+    let cases: &[(&str, Setter)] = &[
+        ("header.time", |m, v| m.header.time = v),
+        ("period", |m, v| m.period = v),
+        ("stress[0]", |m, v| m.stress[0] = v),
+        ("stress[2]", |m, v| m.stress[2] = v),
+        ("targets[1]", |m, v| m.targets[1] = v),
+        ("handover_state[0]", |m, v| m.handover_state[0] = v),
+        ("handover_state[2]", |m, v| m.handover_state[2] = v),
+    ];
+    for (field, set) in cases {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let mut m = servo_input();
+            set(&mut m, bad);
+            let (path, text) = field_err(m.validate());
+            assert_eq!(&path, field, "{text}");
+            assert!(text.starts_with(&format!("ServoInput.{field}: ")), "{text}");
+            assert!(text.contains("not finite"), "{text}");
+        }
+    }
+    for bad in [0.0, -0.0, -1e-3] {
+        let mut m = servo_input();
+        m.period = bad;
+        let (path, text) = field_err(m.validate());
+        assert_eq!(path, "period");
+        assert!(text.contains("> 0"), "{text}");
+    }
+
+    let mut m = servo_input();
+    m.modes[2] = 3;
+    let (path, text) = field_err(m.validate());
+    assert_eq!(path, "modes[2]");
+    assert!(
+        text.starts_with("ServoInput.modes[2]") && text.contains("1 = Stress"),
+        "{text}"
+    );
+    assert!(m.modes().is_err());
+
+    let mut m = servo_input();
+    m.handover_valid = 2;
+    let (path, text) = field_err(m.validate());
+    assert_eq!(path, "handover_valid");
+    assert!(text.contains("0 or 1"), "{text}");
+
+    let mut m = servo_input();
+    m._reserved[3] = 1;
+    assert_eq!(field_err(m.validate()).0, "_reserved");
+
+    let mut m = servo_input();
+    let e = m.set_handover_law(&"a".repeat(33)).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "ServoInput.handover_law: a string of 33 bytes does not fit; the limit is 32 bytes of UTF-8"
+    );
+    let e = m.set_handover("pi\0", [1.0, 2.0, 3.0]).unwrap_err();
+    assert!(e.to_string().contains("NUL"), "{e}");
+    assert_eq!(m, servo_input(), "unchanged on error");
+    m.handover_law = NulString::from_bytes({
+        let mut b = [0u8; 32];
+        b[..2].copy_from_slice(&[b'p', 0xff]);
+        b
+    });
+    let (path, text) = field_err(m.validate());
+    assert_eq!(path, "handover_law");
+    assert!(text.contains("UTF-8"), "{text}");
+
+    // accessors
+    let mut m = servo_input();
+    assert_eq!(
+        m.modes().unwrap(),
+        [ServoMode::Stress, ServoMode::StrainRate, ServoMode::Stress]
+    );
+    assert!(m.has_handover());
+    assert_eq!(m.handover_law().unwrap(), "parrinello_rahman");
+    m.clear_handover();
+    assert!(!m.has_handover());
+    assert_eq!(m.handover_law().unwrap(), "");
+    assert_eq!(m.handover_state, [0.0; 3]);
+    m.validate().unwrap();
+    let c = servo_command();
+    m.set_handover(c.law().unwrap(), c.law_state).unwrap();
+    assert_eq!(m, servo_input());
 }
 
 #[test]
@@ -512,6 +630,10 @@ fn topic_names() {
         "/dem/A4b/servo_command"
     );
     assert_eq!(
+        topic("A4b", topics::SERVO_INPUT).unwrap(),
+        "/dem/A4b/servo_input"
+    );
+    assert_eq!(
         topic("r", "sim_0/cell_state").unwrap(),
         "/dem/r/sim_0/cell_state"
     );
@@ -580,6 +702,20 @@ fn payloads_travel_over_iceoryx2() -> Result<(), Box<dyn std::error::Error>> {
         .send()?;
     let sample = subscriber.receive()?.ok_or("no cell state")?;
     assert_eq!(*sample.payload(), cell_state());
+    sample.payload().validate()?;
+
+    let service = node
+        .service_builder(&service_name("msgs_test", topics::SERVO_INPUT)?)
+        .publish_subscribe::<ServoInput>()
+        .open_or_create()?;
+    let publisher = service.publisher_builder().create()?;
+    let subscriber = service.subscriber_builder().create()?;
+    publisher
+        .loan_uninit()?
+        .write_payload(servo_input())
+        .send()?;
+    let sample = subscriber.receive()?.ok_or("no servo input")?;
+    assert_eq!(*sample.payload(), servo_input());
     sample.payload().validate()?;
 
     let service = node

@@ -43,12 +43,28 @@ pub fn servo_command() -> ServoCommand {
         header: header(),
         sequence: 77,
         targets: [1.0, 1e-4, 0.0],
+        law_state: [-2.5e-6, 1e-4, 3e-9],
         ..ServoCommand::default()
     };
     c.set_law("parrinello_rahman").unwrap();
     c.set_modes([ServoMode::Stress, ServoMode::StrainRate, ServoMode::Stress]);
     c.set_strain_rate([-2.5e-6, 1e-4, 3e-9]);
     c
+}
+
+pub fn servo_input() -> ServoInput {
+    let mut m = ServoInput {
+        header: header(),
+        period: 0.05,
+        stress: [0.9987, 1.25e-1, -3.5e-6],
+        targets: [1.0, 1e-4, 0.0],
+        sequence: 78,
+        ..ServoInput::default()
+    };
+    m.set_modes([ServoMode::Stress, ServoMode::StrainRate, ServoMode::Stress]);
+    m.set_handover("parrinello_rahman", [-2.5e-6, 1e-4, 3e-9])
+        .unwrap();
+    m
 }
 
 pub fn particle(k: usize) -> ParticleRecord {
@@ -242,19 +258,56 @@ pub fn arb_servo_command() -> impl Strategy<Value = ServoCommand> {
         prop::array::uniform3(0u8..=1),
         prop::array::uniform3(finite()),
         prop::array::uniform3(finite()),
+        prop::array::uniform3(finite()),
     )
-        .prop_map(|(header, sequence, law, modes, targets, rate)| {
+        .prop_map(|(header, sequence, law, modes, targets, rate, law_state)| {
             let mut c = ServoCommand {
                 header,
                 sequence,
                 modes,
                 targets,
+                law_state,
                 ..ServoCommand::default()
             };
             c.set_law(&law).unwrap();
             c.set_strain_rate(rate);
             c
         })
+}
+
+pub fn arb_servo_input() -> impl Strategy<Value = ServoInput> {
+    (
+        (
+            arb_header(),
+            positive(),
+            prop::array::uniform3(finite()),
+            prop::array::uniform3(finite()),
+            prop::array::uniform3(finite()),
+        ),
+        (
+            any::<u64>(),
+            prop::array::uniform3(0u8..=1),
+            0u8..=1,
+            text(32),
+        ),
+    )
+        .prop_map(
+            |((header, period, stress, targets, state), (sequence, modes, valid, law))| {
+                let mut m = ServoInput {
+                    header,
+                    period,
+                    stress,
+                    targets,
+                    handover_state: state,
+                    sequence,
+                    modes,
+                    handover_valid: valid,
+                    ..ServoInput::default()
+                };
+                m.set_handover_law(&law).unwrap();
+                m
+            },
+        )
 }
 
 pub fn arb_particle() -> impl Strategy<Value = ParticleRecord> {

@@ -83,6 +83,11 @@ impl ProportionalIntegral {
     pub fn integral(&self) -> [f64; 3] {
         self.integral
     }
+
+    /// Sets the integral of the stress error (a handed-over state).
+    pub fn set_integral(&mut self, integral: [f64; 3]) {
+        self.integral = integral;
+    }
 }
 
 /// Parrinello-Rahman-style cell: the strain rate of each stress-controlled component is the
@@ -159,5 +164,10 @@ impl ParrinelloRahman {
     /// Current cell strain rate of each component, 1/time.
     pub fn rate(&self) -> [f64; 3] {
         self.rate
+    }
+
+    /// Sets the cell strain rate (a handed-over state).
+    pub fn set_rate(&mut self, rate: [f64; 3]) {
+        self.rate = rate;
     }
 }

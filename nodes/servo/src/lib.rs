@@ -174,6 +174,32 @@ impl ServoLaw {
         }
     }
 
+    /// The internal state as three numbers per component: the integral of the stress error
+    /// (PI, stress*time) or the cell strain rate (Parrinello-Rahman, 1/time). With
+    /// [`ServoLaw::set_state`] it lets a replacement process of the same law take over.
+    pub fn state(&self) -> [f64; 3] {
+        match self {
+            ServoLaw::ProportionalIntegral(l) => l.integral(),
+            ServoLaw::ParrinelloRahman(l) => l.rate(),
+        }
+    }
+
+    /// Restores an internal state saved by [`ServoLaw::state`] of a law of the same kind.
+    pub fn set_state(&mut self, state: [f64; 3]) {
+        match self {
+            ServoLaw::ProportionalIntegral(l) => l.set_integral(state),
+            ServoLaw::ParrinelloRahman(l) => l.set_rate(state),
+        }
+    }
+
+    /// The rate cap of the stress-controlled components, 1/time.
+    pub fn set_max_rate(&mut self, max_rate: f64) {
+        match self {
+            ServoLaw::ProportionalIntegral(l) => l.max_rate = max_rate,
+            ServoLaw::ParrinelloRahman(l) => l.max_rate = max_rate,
+        }
+    }
+
     /// Forget the internal state (integral, cell rate): the law starts fresh.
     pub fn reset(&mut self) {
         match self {

@@ -148,11 +148,7 @@ impl ServoSpec {
         let tau = self.relax_periods * self.control_period as f64 * dt;
         let mut servo = ServoLaw::by_name(&self.law, self.modulus_over_kn * law.kn, tau)
             .map_err(|e| SimError::invalid("servo.law", &self.law, e.to_string()))?;
-        let cap = max_inertia / t0;
-        match &mut servo {
-            ServoLaw::ProportionalIntegral(l) => l.max_rate = cap,
-            ServoLaw::ParrinelloRahman(l) => l.max_rate = cap,
-        }
+        servo.set_max_rate(max_inertia / t0);
         Ok(servo)
     }
 }
@@ -236,20 +232,39 @@ impl Lab {
 
     /// One control period: measure, ask the servo, take `control_period` steps.
     pub fn control_step(&mut self) -> SimResult<[f64; 3]> {
+        let mut servo = self.servo.clone();
+        let stress = self.control_step_with(|targets, obs| Ok(servo.command(targets, obs)))?;
+        self.servo = servo;
+        Ok(stress)
+    }
+
+    /// What the servo is told at the current control boundary.
+    pub fn observation(&mut self) -> SimResult<Observation> {
         let stress = self.stress()?;
-        let obs = Observation {
+        Ok(Observation {
             step: self.sim.step,
             time: self.sim.time,
             stress,
             period: self.control_period as f64 * self.sim.dt,
-        };
-        let rate = self.servo.command(&self.targets, &obs);
+        })
+    }
+
+    /// One control period with an external controller: `controller(targets, observation)`
+    /// returns the strain rate `[e11, e22, e12]` (1/time, compression positive) for the coming
+    /// period — a servo law in this process or one in another process over the lock step. The
+    /// arithmetic is the same either way, so both give bit-identical trajectories.
+    pub fn control_step_with(
+        &mut self,
+        controller: impl FnOnce(&Targets, &Observation) -> SimResult<[f64; 3]>,
+    ) -> SimResult<[f64; 3]> {
+        let obs = self.observation()?;
+        let rate = controller(&self.targets, &obs)?;
         self.commands += 1;
         let l = mat_from_rows(velocity_gradient(rate));
         for _ in 0..self.control_period {
             self.engine.step(&mut self.sim, &l)?;
         }
-        Ok(stress)
+        Ok(obs.stress)
     }
 
     /// Equilibrium measures of the current state against the current targets.
@@ -550,10 +565,7 @@ impl Lab {
         }
         let t0 = self.scale.time_unit();
         let p = self.scale.pressure;
-        match &mut self.servo {
-            ServoLaw::ProportionalIntegral(l) => l.max_rate = spec.servo_max_inertia / t0,
-            ServoLaw::ParrinelloRahman(l) => l.max_rate = spec.servo_max_inertia / t0,
-        }
+        self.servo.set_max_rate(spec.servo_max_inertia / t0);
         self.targets = Targets::biaxial(p, spec.inertia / t0);
         self.sim.cell.reset_reference();
         let record_every = spec.record_every.max(self.control_period);

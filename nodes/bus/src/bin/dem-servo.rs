@@ -1,0 +1,85 @@
+//! `dem-servo`: the stress-servo controller node. Answers the simulator's servo inputs in lock
+//! step with a law from the `dem-servo` registry, between `--from-step` and `--until-step`
+//! (a runtime swap is one servo ending where the next begins). SIGINT/SIGTERM stop it at the
+//! next wait; the simulator then pauses until another servo attaches.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use dem_bus::lockstep::{LockstepConfig, ServoEnd, ServoExit};
+use dem_servo::ServoLaw;
+
+#[derive(Parser)]
+#[command(about = "Stress-servo controller node (lock step with dem-sim over iceoryx2)")]
+struct Args {
+    /// Run id (a ROS 2 name token): services are /dem/<run>/...
+    #[arg(long)]
+    run: String,
+    /// Law name in the registry: pi, parrinello_rahman.
+    #[arg(long, default_value = "pi")]
+    law: String,
+    /// Modulus used to tune the gains (force/length).
+    #[arg(long)]
+    modulus: f64,
+    /// Closed-loop time constant (time unit of the scene).
+    #[arg(long)]
+    relax_time: f64,
+    /// Rate cap of stress-controlled components (1/time); default: none.
+    #[arg(long)]
+    max_rate: Option<f64>,
+    /// First control boundary (step) this servo answers.
+    #[arg(long, default_value_t = 0)]
+    from_step: u64,
+    /// Stop before answering this boundary (step): the step of a swap.
+    #[arg(long)]
+    until_step: Option<u64>,
+    /// iceoryx2 node name.
+    #[arg(long, default_value = "servo")]
+    node_name: String,
+    /// Busy-poll before blocking, microseconds.
+    #[arg(long, default_value_t = 50)]
+    spin_us: u64,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let mut law = ServoLaw::by_name(&args.law, args.modulus, args.relax_time)
+        .context("--law / --modulus / --relax-time")?;
+    if let Some(r) = args.max_rate {
+        anyhow::ensure!(r > 0.0, "--max-rate = {r}: allowed > 0");
+        law.set_max_rate(r);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("installing the signal handler")?;
+    let cfg = LockstepConfig {
+        spin: Duration::from_micros(args.spin_us),
+        ..LockstepConfig::default()
+    };
+    let mut servo = ServoEnd::new(
+        &args.run,
+        &args.node_name,
+        law,
+        args.from_step,
+        args.until_step,
+        cfg,
+    )?;
+    eprintln!(
+        "dem-servo[{}]: law `{}` serving run `{}` from step {}",
+        args.node_name, args.law, args.run, args.from_step
+    );
+    let exit = servo.serve(&stop)?;
+    let why = match exit {
+        ServoExit::UntilStep(s) => format!("reached until-step at boundary {s}"),
+        ServoExit::Stopped => "stopped by signal".to_string(),
+    };
+    eprintln!(
+        "dem-servo[{}]: {why} after {} commands (took over state: {:?})",
+        args.node_name, servo.commands, servo.took_over
+    );
+    Ok(())
+}

@@ -1,0 +1,17 @@
+//! `dem-bus`: the transport of the DEM node system over iceoryx2 shared memory.
+//!
+//! * [`ports`]: every service of a run, namespaced `/dem/<run>/<topic>`, with the quality of
+//!   service both ends must agree on;
+//! * [`lockstep`]: the simulator and the servo in lock step — one [`dem_msgs::ServoInput`] per
+//!   control boundary, answered by exactly one [`dem_msgs::ServoCommand`]; the simulator takes no
+//!   step without it, pauses when the servo is gone and resumes when one attaches, with the
+//!   servo law's state handed over;
+//! * [`convert`]: the exact, lossless mapping between the engine's types and the messages.
+//!
+//! The engine (`dem-sim`) and the laws (`dem-servo`) know nothing of this crate.
+
+pub mod convert;
+pub mod lockstep;
+pub mod ports;
+
+pub use lockstep::{LockstepConfig, ServoEnd, SimEnd};

@@ -1,0 +1,185 @@
+//! The simulator and the servo as separate processes in lock step over iceoryx2. The servo is
+//! killed mid-run and restarted, and the law is swapped at a named step; the whole trajectory
+//! must equal, bit for bit, an in-process run that performs the same swap at the same step.
+
+use std::time::Duration;
+
+use dem_servo::{ServoLaw, Targets};
+use dem_sim::checkpoint;
+use dem_sim::programme::{LAB_CHECKPOINT, Lab};
+use dem_tests::{Child, node_binary};
+
+const MODULUS: f64 = 5000.0;
+const RELAX: f64 = 0.2;
+const MAX_RATE: f64 = 0.005;
+
+fn fixture() -> std::path::PathBuf {
+    std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../nodes/sim/tests/fixtures/a4_400.lab.json")
+}
+
+fn law(name: &str) -> ServoLaw {
+    let mut l = ServoLaw::by_name(name, MODULUS, RELAX).unwrap();
+    l.set_max_rate(MAX_RATE);
+    l
+}
+
+fn hex3(v: [f64; 3]) -> String {
+    v.iter()
+        .map(|x| format!("{:016x}", x.to_bits()))
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// In-process reference: law `pi` (taking over the checkpoint's law state, as a servo that
+/// attaches does), replaced by a fresh `parrinello_rahman` at `swap_step`.
+fn reference(periods: u64, swap_step: u64, targets: Targets) -> (Vec<String>, String, [f64; 3]) {
+    // returns the trajectory lines, the final digest and the stress just before the swap
+    let mut lab: Lab = checkpoint::load(&fixture(), LAB_CHECKPOINT).unwrap();
+    lab.targets = targets;
+    let mut current = law("pi");
+    current.take_over_from(&lab.servo);
+    let mut lines = Vec::new();
+    let mut last_stress = [0.0; 3];
+    for _ in 0..periods {
+        if lab.sim.step == swap_step {
+            let mut next = law("parrinello_rahman");
+            next.take_over_from(&current);
+            current = next;
+        }
+        let step = lab.sim.step;
+        let mut rate = [0.0; 3];
+        let stress = lab
+            .control_step_with(|t, obs| {
+                rate = current.command(t, obs);
+                Ok(rate)
+            })
+            .unwrap();
+        if lab.sim.step == swap_step {
+            last_stress = stress;
+        }
+        lines.push(format!("{step},{},{}", hex3(stress), hex3(rate)));
+    }
+    (lines, checkpoint::digest(&lab.sim), last_stress)
+}
+
+fn servo(run: &str, name: &str, law: &str, extra: &[&str]) -> Child {
+    let (m, r, x) = (MODULUS.to_string(), RELAX.to_string(), MAX_RATE.to_string());
+    let mut args = vec![
+        "--run",
+        run,
+        "--node-name",
+        name,
+        "--law",
+        law,
+        "--modulus",
+        &m,
+        "--relax-time",
+        &r,
+        "--max-rate",
+        &x,
+    ];
+    args.extend_from_slice(extra);
+    Child::spawn(&node_binary("dem-servo"), &args)
+}
+
+#[test]
+fn servo_kill_restart_and_swap_keep_the_trajectory_bit_identical() {
+    let run = format!("lockstep_{}", std::process::id());
+    let lab: Lab = checkpoint::load(&fixture(), LAB_CHECKPOINT).unwrap();
+    let period = lab.control_period;
+    let start = lab.sim.step;
+    let periods = 6000u64;
+    let swap_step = start + 5000 * period;
+    let t0 = lab.scale.time_unit();
+    let targets = Targets::biaxial(1.0, 1e-3 / t0);
+    let dir = std::env::temp_dir().join(&run);
+    std::fs::create_dir_all(&dir).unwrap();
+    let traj = dir.join("trajectory.csv");
+    let until = format!("{swap_step}");
+
+    let mut first = servo(&run, "servo_a", "pi", &["--until-step", &until]);
+    std::thread::sleep(Duration::from_millis(200));
+    let rate = format!("{}", 1e-3 / t0);
+    let targets_arg = format!("stress:1,rate:{rate},stress:0");
+    let sim = Child::spawn(
+        &node_binary("dem-sim"),
+        &[
+            "--run",
+            &run,
+            "--checkpoint",
+            fixture().to_str().unwrap(),
+            "--targets",
+            &targets_arg,
+            "--periods",
+            &periods.to_string(),
+            "--trajectory",
+            traj.to_str().unwrap(),
+            "--max-pause-s",
+            "60",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(60));
+    first.kill(); // SIGKILL mid-run: no clean-up, its command may or may not have gone out
+    std::thread::sleep(Duration::from_millis(400)); // the simulator pauses
+    let mut restarted = servo(&run, "servo_a2", "pi", &["--until-step", &until]);
+    let mut second = servo(
+        &run,
+        "servo_b",
+        "parrinello_rahman",
+        &["--from-step", &until],
+    );
+    let (ok, out) = sim.finish(Duration::from_secs(120));
+    second.terminate(Duration::from_secs(5));
+    restarted.terminate(Duration::from_secs(5));
+    assert!(ok, "dem-sim failed: {out}");
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    let events = summary["events"].as_array().unwrap();
+    eprintln!("events: {events:?}");
+    let lost_at = events
+        .iter()
+        .filter_map(|e| e.as_str())
+        .find(|e| e.starts_with("ServoLost"))
+        .expect("the kill must pause the simulator");
+    let lost_step: u64 = lost_at
+        .split(|c: char| !c.is_ascii_digit())
+        .find(|s| !s.is_empty())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        lost_step < swap_step,
+        "the kill must happen before the swap ({lost_at})"
+    );
+    assert!(
+        events.iter().any(|e| {
+            e.as_str().is_some_and(|e| {
+                e.contains("LawChanged") && e.contains(&format!("step: {swap_step}"))
+            })
+        }),
+        "the swap must be recorded at step {swap_step}: {events:?}"
+    );
+    let (expected, digest, last_stress) = reference(periods, swap_step, targets);
+    let got: Vec<String> = std::fs::read_to_string(&traj)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(String::from)
+        .collect();
+    assert_eq!(got.len(), expected.len(), "every boundary exactly once");
+    for (k, (g, e)) in got.iter().zip(&expected).enumerate() {
+        assert_eq!(g, e, "boundary {k} differs");
+    }
+    assert_eq!(
+        summary["digest"].as_str().unwrap(),
+        digest,
+        "final state differs"
+    );
+    // the PI law holds the lateral stress at its target while the axial strain ramps
+    assert!(
+        (last_stress[0] - 1.0).abs() < 5e-2,
+        "sigma11 = {} before the swap",
+        last_stress[0]
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
