@@ -122,6 +122,17 @@ code_enum! {
 }
 
 code_enum! {
+    /// Transition of a [`LifecycleCommand`](crate::LifecycleCommand). Code 0 is unset and
+    /// refused.
+    LifecycleTransition: u8 {
+        /// Answer no control boundary at or after `at_step` (a swap hands over there).
+        DeactivateAtStep = 1,
+        /// Stop serving now.
+        Shutdown = 2,
+    }
+}
+
+code_enum! {
     /// Severity of an [`Event`](crate::Event), with the levels of `rcl_interfaces/msg/Log`.
     Severity: u8 {
         /// Debugging detail.

@@ -3,7 +3,7 @@
 //! - **Zero-copy payloads** for iceoryx2 ([`CellState`], the servo lock step [`ServoInput`] and
 //!   [`ServoCommand`], [`SnapshotHeader`] with `[ParticleRecord]` / `[ContactRecord]` slices,
 //!   the job protocol [`JobRequest`], [`JobProgress`], [`JobResult`], the heartbeat
-//!   [`NodeState`] and [`Event`]): `#[repr(C)]`,
+//!   [`NodeState`], [`Event`] and the servo's [`LifecycleCommand`]): `#[repr(C)]`,
 //!   no pointers, no padding (explicit `_reserved` fields, always zero), with an explicit
 //!   iceoryx2 type name equal to the ROS 2 type name (`dem_msgs/msg/CellState`).
 //! - **ROS 2 definitions**: the `.msg` files of package `dem_msgs` (in `msgs/msg/`), embedded,
@@ -29,7 +29,9 @@ mod strings;
 mod types;
 pub mod wire;
 
-pub use codes::{JobKind, JobStatus, Lifecycle, ServoMode, Severity, SnapshotKind};
+pub use codes::{
+    JobKind, JobStatus, Lifecycle, LifecycleTransition, ServoMode, Severity, SnapshotKind,
+};
 pub use error::{MsgError, Problem, UnknownCode};
 pub use names::{MAX_TOPIC_LEN, NAMESPACE, service_name, topic, topics, validate_token};
 pub use ros::{
@@ -38,6 +40,6 @@ pub use ros::{
 pub use snapshot::{ContactSnapshot, ParticleSnapshot};
 pub use strings::{ByteBuf, NulString};
 pub use types::{
-    CellState, ContactRecord, Event, Header, JobProgress, JobRequest, JobResult, NodeState,
-    ParticleRecord, ServoCommand, ServoInput, SnapshotHeader, wall_clock_ns,
+    CellState, ContactRecord, Event, Header, JobProgress, JobRequest, JobResult, LifecycleCommand,
+    NodeState, ParticleRecord, ServoCommand, ServoInput, SnapshotHeader, wall_clock_ns,
 };

@@ -35,6 +35,8 @@ pub mod topics {
     pub const NODE_STATE: &str = "node_state";
     /// [`Event`](crate::Event)s.
     pub const EVENTS: &str = "events";
+    /// [`LifecycleCommand`](crate::LifecycleCommand)s to the servos of the run.
+    pub const SERVO_LIFECYCLE: &str = "servo_lifecycle";
 }
 
 /// Checks `token` is a ROS 2 name token: non-empty, ASCII letters, digits and underscores

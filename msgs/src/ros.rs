@@ -9,8 +9,8 @@ use crate::error::{MsgError, Problem};
 use crate::snapshot::{ContactSnapshot, ParticleSnapshot};
 use crate::strings::NulString;
 use crate::types::{
-    CellState, ContactRecord, Event, Header, JobProgress, JobRequest, JobResult, NodeState,
-    ParticleRecord, ServoCommand, ServoInput, SnapshotHeader,
+    CellState, ContactRecord, Event, Header, JobProgress, JobRequest, JobResult, LifecycleCommand,
+    NodeState, ParticleRecord, ServoCommand, ServoInput, SnapshotHeader,
 };
 use crate::wire::{self, Dec, Decode};
 
@@ -76,6 +76,10 @@ pub const DEFINITIONS: &[(&str, &str)] = &[
         include_str!("../msg/NodeState.msg"),
     ),
     ("dem_msgs/msg/Event", include_str!("../msg/Event.msg")),
+    (
+        "dem_msgs/msg/LifecycleCommand",
+        include_str!("../msg/LifecycleCommand.msg"),
+    ),
 ];
 
 /// The `.msg` text of a package type, by `dem_msgs/msg/Type` or `dem_msgs/Type`.
@@ -656,6 +660,39 @@ impl TryFrom<wire::Event> for Event {
     }
 }
 
+impl From<&LifecycleCommand> for wire::LifecycleCommand {
+    fn from(m: &LifecycleCommand) -> Self {
+        wire::LifecycleCommand {
+            header: (&m.header).into(),
+            node_name: m.node_name.to_string_lossy(),
+            transition: m.transition,
+            at_step: m.at_step,
+            sequence: m.sequence,
+        }
+    }
+}
+
+impl TryFrom<wire::LifecycleCommand> for LifecycleCommand {
+    type Error = MsgError;
+    fn try_from(w: wire::LifecycleCommand) -> Result<Self, MsgError> {
+        let mut m = LifecycleCommand {
+            header: (&w.header).into(),
+            transition: w.transition,
+            at_step: w.at_step,
+            sequence: w.sequence,
+            ..LifecycleCommand::default()
+        };
+        put(
+            "LifecycleCommand",
+            "node_name",
+            &mut m.node_name,
+            &w.node_name,
+        )?;
+        m.validate()?;
+        Ok(m)
+    }
+}
+
 // ---- the trait for every type ----
 
 macro_rules! ros_message {
@@ -695,4 +732,5 @@ ros_message! {
     JobResult ["dem_msgs/msg/Header"];
     NodeState [];
     Event ["dem_msgs/msg/Header"];
+    LifecycleCommand ["dem_msgs/msg/Header"];
 }

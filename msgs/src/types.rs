@@ -14,7 +14,9 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::check::Check;
-use crate::codes::{JobKind, JobStatus, Lifecycle, ServoMode, Severity, SnapshotKind};
+use crate::codes::{
+    JobKind, JobStatus, Lifecycle, LifecycleTransition, ServoMode, Severity, SnapshotKind,
+};
 use crate::error::{MsgError, Problem};
 use crate::strings::{ByteBuf, NulString};
 
@@ -868,6 +870,119 @@ impl Event {
     }
 }
 
+/// A lifecycle transition asked of a servo node: deactivate at a control boundary (the old
+/// servo's half of a runtime swap) or shut down. Sent on `/dem/<run>/servo_lifecycle`; the
+/// servo named by `node_name` answers with an [`Event`] of code
+/// [`LifecycleCommand::EVENT_ACCEPTED`] or [`LifecycleCommand::EVENT_REFUSED`].
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("dem_msgs/msg/LifecycleCommand")]
+pub struct LifecycleCommand {
+    /// When it was sent; `header.step` is the latest step the sender knew of (0 if none).
+    pub header: Header,
+    /// iceoryx2 node name of the target servo, 1 to 64 bytes of UTF-8.
+    pub node_name: NulString<64>,
+    /// [`LifecycleTransition`] code: 1 = deactivate at `at_step`, 2 = shut down (0 is unset
+    /// and refused).
+    pub transition: u8,
+    /// Always zero.
+    pub _reserved: [u8; 7],
+    /// The control boundary (engine step) of a deactivation: the servo answers no boundary at
+    /// or after it. Ignored (send 0) for a shutdown.
+    pub at_step: u64,
+    /// Sequence number chosen by the sender; the answer's text carries it.
+    pub sequence: u64,
+}
+
+impl LifecycleCommand {
+    /// Event code of a servo's answer: the transition is accepted.
+    pub const EVENT_ACCEPTED: u32 = 16;
+    /// Event code of a servo's answer: the transition is refused (the text says why, and
+    /// `header.step` is the last boundary the servo answered).
+    pub const EVENT_REFUSED: u32 = 17;
+
+    /// A command for `node_name`; fails if the name is empty, longer than 64 bytes or contains
+    /// NUL.
+    pub fn new(
+        header: Header,
+        node_name: &str,
+        transition: LifecycleTransition,
+        at_step: u64,
+        sequence: u64,
+    ) -> Result<Self, MsgError> {
+        let mut m = LifecycleCommand {
+            header,
+            transition: transition.code(),
+            at_step,
+            sequence,
+            ..LifecycleCommand::default()
+        };
+        m.set_node_name(node_name)?;
+        Ok(m)
+    }
+
+    /// The transition.
+    pub fn transition(&self) -> Result<LifecycleTransition, MsgError> {
+        Check {
+            ty: "LifecycleCommand",
+        }
+        .code("transition", LifecycleTransition::try_from(self.transition))
+    }
+
+    /// The target node's name.
+    pub fn node_name(&self) -> Result<&str, MsgError> {
+        let c = Check {
+            ty: "LifecycleCommand",
+        };
+        let name = c.wrap("node_name", self.node_name.as_str())?;
+        if name.is_empty() {
+            return Err(c.err(
+                "node_name",
+                Problem::OutOfRange {
+                    value: "\"\"".to_string(),
+                    allowed: "a node name of 1 to 64 bytes".to_string(),
+                },
+            ));
+        }
+        Ok(name)
+    }
+
+    /// Sets the target node's name; fails if it is empty, longer than 64 bytes or contains
+    /// NUL. On error the command is unchanged.
+    pub fn set_node_name(&mut self, name: &str) -> Result<(), MsgError> {
+        let c = Check {
+            ty: "LifecycleCommand",
+        };
+        let mut buf = self.node_name;
+        c.wrap("node_name", buf.set(name))?;
+        if name.is_empty() {
+            return Err(c.err(
+                "node_name",
+                Problem::OutOfRange {
+                    value: "\"\"".to_string(),
+                    allowed: "a node name of 1 to 64 bytes".to_string(),
+                },
+            ));
+        }
+        self.node_name = buf;
+        Ok(())
+    }
+
+    /// Checks the header, the node name, the transition code and the reserved bytes.
+    pub fn validate(&self) -> Result<(), MsgError> {
+        let c = Check {
+            ty: "LifecycleCommand",
+        };
+        self.header
+            .validate()
+            .map_err(|e| e.nested(c.ty, "header"))?;
+        self.node_name()?;
+        self.transition()?;
+        c.reserved("_reserved", &self._reserved)?;
+        Ok(())
+    }
+}
+
 // Layouts are part of the shared-memory protocol: any change must be deliberate.
 const _: () = {
     use std::mem::{align_of, size_of};
@@ -883,6 +998,8 @@ const _: () = {
     assert!(size_of::<JobResult>() == 4136);
     assert!(size_of::<NodeState>() == 88);
     assert!(size_of::<Event>() == 288);
+    assert!(size_of::<LifecycleCommand>() == 112);
+    assert!(align_of::<LifecycleCommand>() == 8);
     assert!(align_of::<CellState>() == 8);
     assert!(align_of::<ContactRecord>() == 8);
     assert!(align_of::<ServoCommand>() == 8);

@@ -202,4 +202,7 @@ wire_struct! {
 
     /// `dem_msgs/msg/Event`.
     Event { header: Header, severity: u8, code: u32, text: String }
+
+    /// `dem_msgs/msg/LifecycleCommand`.
+    LifecycleCommand { header: Header, node_name: String, transition: u8, at_step: u64, sequence: u64 }
 }

@@ -39,6 +39,7 @@ fn every_type_round_trips_with_fixed_values() {
     round_trip(&job_result());
     round_trip(&node_state());
     round_trip(&event());
+    round_trip(&lifecycle_command());
 }
 
 #[test]
@@ -60,6 +61,9 @@ fn strings_at_their_limits_round_trip() {
     let mut n = node_state();
     n.set_node_name(&"n".repeat(64)).unwrap();
     round_trip(&n);
+    let mut l = lifecycle_command();
+    l.set_node_name(&"é".repeat(32)).unwrap();
+    round_trip(&l);
 }
 
 proptest! {
@@ -93,6 +97,8 @@ proptest! {
     fn node_state_round_trips(m in arb_node_state()) { round_trip(&m); }
     #[test]
     fn event_round_trips(m in arb_event()) { round_trip(&m); }
+    #[test]
+    fn lifecycle_command_round_trips(m in arb_lifecycle_command()) { round_trip(&m); }
 
     /// Floats keep their bits, including -0.0 and subnormals.
     #[test]
@@ -170,6 +176,23 @@ fn servo_command_string_and_alignment_padding() {
         assert_eq!(f64_at(b, 128 + 8 * k), m.law_state[k]);
     }
     assert_eq!(b.len(), 152);
+}
+
+#[test]
+fn lifecycle_command_bytes_are_xcdr1_of_the_msg() {
+    let m = lifecycle_command();
+    let bytes = m.to_cdr();
+    let b = &bytes[4..];
+    assert_eq!(u64_at(b, 8), m.header.step);
+    // string node_name: uint32 length including the NUL, the bytes, the NUL
+    assert_eq!(u32_at(b, 24), 8);
+    assert_eq!(&b[28..36], b"servo_a\0");
+    assert_eq!(b[36], 1, "transition");
+    // padding to 8 for the uint64 at_step
+    assert_eq!(&b[37..40], &[0; 3]);
+    assert_eq!(u64_at(b, 40), m.at_step);
+    assert_eq!(u64_at(b, 48), m.sequence);
+    assert_eq!(b.len(), 56);
 }
 
 #[test]
@@ -373,6 +396,7 @@ fn schema_driven_decoder_reads_every_type() {
     schema_decode::<_, wire::JobResult>(&job_result());
     schema_decode::<_, wire::NodeState>(&node_state());
     schema_decode::<_, wire::Event>(&event());
+    schema_decode::<_, wire::LifecycleCommand>(&lifecycle_command());
 }
 
 /// The serde twins decode with plain `cdr_encoding::from_bytes` exactly like `from_cdr`, so a
@@ -468,6 +492,7 @@ fn schema_text_contains_every_nested_definition() {
     check_schema::<JobResult>();
     check_schema::<NodeState>();
     check_schema::<Event>();
+    check_schema::<LifecycleCommand>();
 
     let s = ParticleSnapshot::schema_text();
     let sep = "=".repeat(80);
@@ -479,7 +504,7 @@ fn schema_text_contains_every_nested_definition() {
 #[test]
 fn type_names_and_definitions_agree() {
     assert_eq!(CellState::TYPE_NAME, "dem_msgs/msg/CellState");
-    assert_eq!(DEFINITIONS.len(), 14);
+    assert_eq!(DEFINITIONS.len(), 15);
     assert_eq!(ServoInput::TYPE_NAME, "dem_msgs/msg/ServoInput");
     assert_eq!(
         ServoInput::definition(),
@@ -632,6 +657,20 @@ fn decoded_values_are_validated() {
     b[last] = 0xff;
     let e = Event::from_cdr(&b).unwrap_err();
     assert_eq!(e.field_path(), Some("text"), "{e}");
+
+    let mut w = wire::LifecycleCommand::from(&lifecycle_command());
+    w.transition = 9;
+    let mut b = ENCAPSULATION_CDR_LE.to_vec();
+    b.extend(cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&w).unwrap());
+    let e = LifecycleCommand::from_cdr(&b).unwrap_err();
+    assert_eq!(e.field_path(), Some("transition"), "{e}");
+    let mut w = wire::LifecycleCommand::from(&lifecycle_command());
+    w.node_name = "x".repeat(65);
+    let mut b = ENCAPSULATION_CDR_LE.to_vec();
+    b.extend(cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&w).unwrap());
+    let e = LifecycleCommand::from_cdr(&b).unwrap_err();
+    assert_eq!(e.field_path(), Some("node_name"), "{e}");
+    assert!(e.to_string().contains("limit is 64 bytes"), "{e}");
 }
 
 fn no_panic_on(bytes: &[u8]) {
@@ -649,6 +688,7 @@ fn no_panic_on(bytes: &[u8]) {
     let _ = JobResult::from_cdr(bytes);
     let _ = NodeState::from_cdr(bytes);
     let _ = Event::from_cdr(bytes);
+    let _ = LifecycleCommand::from_cdr(bytes);
 }
 
 proptest! {

@@ -196,6 +196,19 @@ fn event_is_padding_free() {
 }
 
 #[test]
+fn lifecycle_command_is_padding_free() {
+    let n = assert_padding_free!(LifecycleCommand {
+        header,
+        node_name,
+        transition,
+        _reserved,
+        at_step,
+        sequence,
+    });
+    assert_eq!(n, 112);
+}
+
+#[test]
 fn iceoryx2_type_names_are_the_ros_type_names() {
     fn same<T: ZeroCopySend + RosMessage>() {
         // SAFETY: type_name only returns the literal given in #[type_name(...)].
@@ -214,6 +227,7 @@ fn iceoryx2_type_names_are_the_ros_type_names() {
     same::<JobResult>();
     same::<NodeState>();
     same::<Event>();
+    same::<LifecycleCommand>();
 }
 
 // ---- validation ----
@@ -244,6 +258,7 @@ fn samples_are_valid() {
     job_result().validate().unwrap();
     node_state().validate().unwrap();
     event().validate().unwrap();
+    lifecycle_command().validate().unwrap();
 }
 
 #[test]
@@ -617,6 +632,71 @@ fn progress_fraction_range() {
     assert!(field_err(p.validate()).1.contains("not finite"));
 }
 
+#[test]
+fn lifecycle_command_validation() {
+    let m = lifecycle_command();
+    assert_eq!(
+        m.transition().unwrap(),
+        LifecycleTransition::DeactivateAtStep
+    );
+    assert_eq!(m.node_name().unwrap(), "servo_a");
+
+    let mut m = lifecycle_command();
+    m.transition = 0;
+    let (path, text) = field_err(m.validate());
+    assert_eq!(path, "transition");
+    assert!(
+        text.starts_with("LifecycleCommand.transition")
+            && text.contains("1 = DeactivateAtStep")
+            && text.contains("2 = Shutdown"),
+        "{text}"
+    );
+    m.transition = 3;
+    assert_eq!(field_err(m.validate()).0, "transition");
+
+    let mut m = lifecycle_command();
+    m._reserved[6] = 1;
+    assert_eq!(field_err(m.validate()).0, "_reserved");
+
+    let mut m = lifecycle_command();
+    m.header.time = f64::NAN;
+    let (path, text) = field_err(m.validate());
+    assert_eq!(path, "header.time");
+    assert!(text.starts_with("LifecycleCommand.header.time"), "{text}");
+
+    let mut m = lifecycle_command();
+    let e = m.set_node_name(&"n".repeat(65)).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "LifecycleCommand.node_name: a string of 65 bytes does not fit; the limit is 64 bytes of UTF-8"
+    );
+    let e = m.set_node_name("").unwrap_err();
+    assert!(e.to_string().contains("1 to 64 bytes"), "{e}");
+    assert!(m.set_node_name("a\0b").is_err());
+    assert_eq!(m, lifecycle_command(), "unchanged on error");
+    m.set_node_name(&"n".repeat(64)).unwrap();
+    m.validate().unwrap();
+
+    let mut m = lifecycle_command();
+    m.node_name = NulString::empty();
+    assert_eq!(field_err(m.validate()).0, "node_name");
+    m.node_name = NulString::from_bytes({
+        let mut b = [0u8; 64];
+        b[..2].copy_from_slice(&[b's', 0xff]);
+        b
+    });
+    let (path, text) = field_err(m.validate());
+    assert_eq!(path, "node_name");
+    assert!(text.contains("UTF-8"), "{text}");
+
+    let e = LifecycleCommand::new(header(), "", LifecycleTransition::Shutdown, 0, 1).unwrap_err();
+    assert_eq!(e.field_path(), Some("node_name"));
+    assert_eq!(
+        topic("run_1", topics::SERVO_LIFECYCLE).unwrap(),
+        "/dem/run_1/servo_lifecycle"
+    );
+}
+
 // ---- names ----
 
 #[test]
@@ -751,5 +831,19 @@ fn payloads_travel_over_iceoryx2() -> Result<(), Box<dyn std::error::Error>> {
         .send()?;
     let got = subscriber.receive()?.ok_or("no job")?;
     assert_eq!(got.payload().spec()?, job_request().spec()?);
+
+    let service = node
+        .service_builder(&service_name("msgs_test", topics::SERVO_LIFECYCLE)?)
+        .publish_subscribe::<LifecycleCommand>()
+        .open_or_create()?;
+    let publisher = service.publisher_builder().create()?;
+    let subscriber = service.subscriber_builder().create()?;
+    publisher
+        .loan_uninit()?
+        .write_payload(lifecycle_command())
+        .send()?;
+    let got = subscriber.receive()?.ok_or("no lifecycle command")?;
+    got.payload().validate()?;
+    assert_eq!(*got.payload(), lifecycle_command());
     Ok(())
 }

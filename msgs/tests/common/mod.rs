@@ -163,6 +163,17 @@ pub fn event() -> Event {
     .unwrap()
 }
 
+pub fn lifecycle_command() -> LifecycleCommand {
+    LifecycleCommand::new(
+        header(),
+        "servo_a",
+        LifecycleTransition::DeactivateAtStep,
+        4_000_050_017,
+        3,
+    )
+    .unwrap()
+}
+
 // ---- strategies of valid messages ----
 
 pub fn finite() -> impl Strategy<Value = f64> {
@@ -446,4 +457,24 @@ pub fn arb_event() -> impl Strategy<Value = Event> {
     (arb_header(), 1u8..=5, any::<u32>(), text(256)).prop_map(|(h, sev, code, t)| {
         Event::new(h, Severity::try_from(sev * 10).unwrap(), code, &t).unwrap()
     })
+}
+
+pub fn arb_lifecycle_command() -> impl Strategy<Value = LifecycleCommand> {
+    (
+        arb_header(),
+        text(64).prop_filter("a non-empty name", |s| !s.is_empty()),
+        1u8..=2,
+        any::<u64>(),
+        any::<u64>(),
+    )
+        .prop_map(|(h, name, transition, at_step, sequence)| {
+            LifecycleCommand::new(
+                h,
+                &name,
+                LifecycleTransition::try_from(transition).unwrap(),
+                at_step,
+                sequence,
+            )
+            .unwrap()
+        })
 }

@@ -74,19 +74,25 @@ impl Default for LockstepConfig {
     }
 }
 
-/// Busy-polls `ready` for up to `spin`, then blocks on `listener` for at most `slice`.
+/// Busy-polls `ready` for up to `spin`, then blocks on `listener` for at most `slice`
+/// (a spin budget of `slice` or more never blocks).
 fn wait_for(
     ready: impl Fn() -> bool,
     listener: &Listener<Svc>,
     spin: Duration,
     slice: Duration,
 ) -> Result<()> {
+    // a spin budget of `slice` or more is pure busy polling, in slices, so that the
+    // caller's liveness checks still run
     let start = Instant::now();
-    while start.elapsed() < spin {
+    while start.elapsed() < spin.min(slice) {
         if ready() {
             return Ok(());
         }
         std::hint::spin_loop();
+    }
+    if spin >= slice {
+        return Ok(());
     }
     match listener.timed_wait(|_| {}, slice) {
         Ok(_) => Ok(()),
@@ -299,8 +305,26 @@ pub enum ServoExit {
 }
 
 /// The servo's end of the lock step.
+///
+/// It also listens on `/dem/<run>/servo_lifecycle` for [`dem_msgs::LifecycleCommand`]s naming its node
+/// (ROS 2 managed-node style transitions):
+///
+/// * `deactivate_at_step N`: from now on it answers no boundary at or after `N` (its
+///   `until_step` becomes `N`) — the old servo's half of a runtime swap, whose new servo runs
+///   with `from_step = N`. Refused, with an [`Event`] of code
+///   [`dem_msgs::LifecycleCommand::EVENT_REFUSED`] stamped with the last boundary it answered, when it
+///   has already answered boundary `N` or a later one;
+/// * `shutdown`: it stops serving at once ([`ServoExit::Stopped`]).
+///
+/// Both are answered on `/dem/<run>/events` (code [`dem_msgs::LifecycleCommand::EVENT_ACCEPTED`] or
+/// `EVENT_REFUSED`), with a text that starts `` `<node>`: lifecycle command <sequence> ``.
+/// Commands are read before every input, so a deactivation that arrives before boundary `N`
+/// is answered is always honoured.
 pub struct ServoEnd {
     _node: Node<Svc>,
+    node_name: String,
+    lifecycle_sub: Subscriber<Svc, dem_msgs::LifecycleCommand, ()>,
+    events: Option<Publisher<Svc, Event, ()>>,
     input_sub: Subscriber<Svc, ServoInput, ()>,
     cmd_pub: Publisher<Svc, ServoCommand, ()>,
     cmd_ready: Notifier<Svc>,
@@ -331,7 +355,28 @@ impl ServoEnd {
         node.try_cleanup_dead_nodes();
         let input_service = ports::pubsub::<ServoInput>(&node, run, SERVO_INPUT)?;
         let cmd_service = ports::pubsub::<ServoCommand>(&node, run, SERVO_COMMAND)?;
+        let lifecycle = dem_msgs::topics::SERVO_LIFECYCLE;
+        let lifecycle_sub = ports::pubsub::<dem_msgs::LifecycleCommand>(&node, run, lifecycle)?
+            .subscriber_builder()
+            .create()
+            .with_context(|| format!("servo `{node_name}`: subscribing to {lifecycle}"))?;
+        // answers to lifecycle commands are best effort: a servo serves even if the event
+        // service has no publisher slot left
+        let events = match ports::pubsub::<Event>(&node, run, EVENTS)
+            .and_then(|s| s.publisher_builder().create().map_err(Into::into))
+        {
+            Ok(p) => Some(p),
+            Err(e) => {
+                eprintln!(
+                    "dem-servo[{node_name}]: no event publisher, lifecycle answers are not sent: {e:#}"
+                );
+                None
+            }
+        };
         Ok(ServoEnd {
+            node_name: node_name.to_string(),
+            lifecycle_sub,
+            events,
             input_sub: input_service.subscriber_builder().create()?,
             cmd_pub: cmd_service.publisher_builder().create()?,
             cmd_ready: ports::event(&node, run, COMMAND_READY)?
@@ -356,6 +401,91 @@ impl ServoEnd {
         &self.law
     }
 
+    /// The boundary this servo stops before, if any.
+    pub fn until_step(&self) -> Option<u64> {
+        self.until_step
+    }
+
+    /// Publishes the answer to a lifecycle command (best effort).
+    fn answer(&self, code: u32, step: u64, time: f64, text: &str) {
+        eprintln!("dem-servo[{}]: {text}", self.node_name);
+        let severity = if code == dem_msgs::LifecycleCommand::EVENT_ACCEPTED {
+            Severity::Info
+        } else {
+            Severity::Warn
+        };
+        if let (Some(p), Ok(mut e)) = (
+            &self.events,
+            Event::new(Header::now(step, time), severity, code, ""),
+        ) {
+            e.set_text_truncated(text);
+            let _ = p.send_copy(e);
+        }
+    }
+
+    /// Applies the lifecycle commands received for this node; `Some` when it must stop now.
+    fn lifecycle(&mut self) -> Result<Option<ServoExit>> {
+        while let Some(sample) = self
+            .lifecycle_sub
+            .receive()
+            .context("receiving lifecycle commands")?
+        {
+            let cmd = *sample;
+            drop(sample);
+            if let Err(e) = cmd.validate() {
+                eprintln!(
+                    "dem-servo[{}]: ignoring an invalid lifecycle command: {e}",
+                    self.node_name
+                );
+                continue;
+            }
+            if cmd.node_name()? != self.node_name {
+                continue;
+            }
+            let (step, time) = self
+                .last
+                .map_or((0, 0.0), |c| (c.header.step, c.header.time));
+            let head = format!("`{}`: lifecycle command {}", self.node_name, cmd.sequence);
+            match cmd.transition()? {
+                dem_msgs::LifecycleTransition::DeactivateAtStep => {
+                    let at = cmd.at_step;
+                    if let Some(last) = &self.last
+                        && last.header.step >= at
+                    {
+                        let text = format!(
+                            "{head} refused: deactivate_at_step {at} is too late, boundary {} \
+                             was already answered (the servo is at step {})",
+                            last.header.step, last.header.step
+                        );
+                        self.answer(dem_msgs::LifecycleCommand::EVENT_REFUSED, step, time, &text);
+                    } else {
+                        self.until_step = Some(at);
+                        let text = format!(
+                            "{head} accepted: deactivate_at_step {at} (last answered step {step})"
+                        );
+                        self.answer(
+                            dem_msgs::LifecycleCommand::EVENT_ACCEPTED,
+                            step,
+                            time,
+                            &text,
+                        );
+                    }
+                }
+                dem_msgs::LifecycleTransition::Shutdown => {
+                    let text = format!("{head} accepted: shutdown (last answered step {step})");
+                    self.answer(
+                        dem_msgs::LifecycleCommand::EVENT_ACCEPTED,
+                        step,
+                        time,
+                        &text,
+                    );
+                    return Ok(Some(ServoExit::Stopped));
+                }
+            }
+        }
+        Ok(None)
+    }
+
     fn send(&self, cmd: &ServoCommand) -> Result<()> {
         self.cmd_pub
             .send_copy(*cmd)
@@ -364,12 +494,19 @@ impl ServoEnd {
         Ok(())
     }
 
-    /// Answers servo inputs until `until_step` or until `stop` is set.
+    /// Answers servo inputs until `until_step`, a lifecycle shutdown, or until `stop` is set.
     pub fn serve(&mut self, stop: &AtomicBool) -> Result<ServoExit> {
         loop {
+            if let Some(exit) = self.lifecycle()? {
+                return Ok(exit);
+            }
             while let Some(sample) = self.input_sub.receive().context("receiving servo inputs")? {
                 let input = *sample;
                 drop(sample);
+                // a lifecycle command sent before this boundary applies to it
+                if let Some(exit) = self.lifecycle()? {
+                    return Ok(exit);
+                }
                 if let Err(e) = input.validate() {
                     eprintln!("dem-servo: ignoring an invalid servo input: {e}");
                     continue;

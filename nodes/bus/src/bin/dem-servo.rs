@@ -1,7 +1,10 @@
 //! `dem-servo`: the stress-servo controller node. Answers the simulator's servo inputs in lock
 //! step with a law from the `dem-servo` registry, between `--from-step` and `--until-step`
-//! (a runtime swap is one servo ending where the next begins). SIGINT/SIGTERM stop it at the
-//! next wait; the simulator then pauses until another servo attaches.
+//! (a runtime swap is one servo ending where the next begins). It obeys lifecycle commands on
+//! `/dem/<run>/servo_lifecycle` naming its `--node-name`: `deactivate_at_step N` moves its
+//! until-step to `N` (refused if boundary `N` was already answered), `shutdown` stops it (this
+//! is what `dem servo swap` sends). SIGINT/SIGTERM stop it at the next wait; the simulator then
+//! pauses until another servo attaches.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -74,8 +77,12 @@ fn main() -> Result<()> {
     );
     let exit = servo.serve(&stop)?;
     let why = match exit {
-        ServoExit::UntilStep(s) => format!("reached until-step at boundary {s}"),
-        ServoExit::Stopped => "stopped by signal".to_string(),
+        ServoExit::UntilStep(s) => format!(
+            "reached until-step {} at boundary {s}",
+            servo.until_step().unwrap_or(s)
+        ),
+        ServoExit::Stopped if stop.load(Ordering::Relaxed) => "stopped by signal".to_string(),
+        ServoExit::Stopped => "stopped by a lifecycle shutdown".to_string(),
     };
     eprintln!(
         "dem-servo[{}]: {why} after {} commands (took over state: {:?})",

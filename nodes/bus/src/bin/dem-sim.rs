@@ -1,7 +1,8 @@
 //! `dem-sim`: the simulator node. Loads a lab checkpoint, runs a loading stage in lock step
 //! with a `dem-servo` process over iceoryx2 (pausing while no servo is attached), and writes
 //! the final checkpoint and the boundary-by-boundary trajectory. The last line of stdout is a
-//! JSON summary.
+//! JSON summary. SIGINT/SIGTERM stop the run at the next control boundary; the checkpoint and
+//! the trajectory up to there are still written (nothing computed is lost).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -101,8 +102,20 @@ fn main() -> Result<()> {
     if let Some(w) = traj.as_mut() {
         writeln!(w, "step,stress_bits,strain_rate_bits")?;
     }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed))
+        .context("installing the signal handler")?;
     let start = std::time::Instant::now();
+    let mut done = 0u64;
     for _ in 0..args.periods {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            eprintln!(
+                "dem-sim: stopped by signal at step {} after {done} periods",
+                lab.sim.step
+            );
+            break;
+        }
         let mut rate = [0.0; 3];
         let step = lab.sim.step;
         let stress = lab.control_step_with(|targets, obs| {
@@ -114,6 +127,7 @@ fn main() -> Result<()> {
         if let Some(w) = traj.as_mut() {
             writeln!(w, "{step},{},{}", hex3(stress), hex3(rate))?;
         }
+        done += 1;
     }
     if let Some(mut w) = traj {
         w.flush()?;
@@ -124,7 +138,8 @@ fn main() -> Result<()> {
     let summary = serde_json::json!({
         "run": args.run,
         "steps": lab.sim.step,
-        "periods": args.periods,
+        "periods": done,
+        "interrupted": done < args.periods,
         "seconds": start.elapsed().as_secs_f64(),
         "digest": checkpoint::digest(&lab.sim),
         "events": link.log.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>(),

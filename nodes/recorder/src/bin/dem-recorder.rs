@@ -1,0 +1,149 @@
+//! `dem-recorder`: records the fixed-size topics of a run from iceoryx2 into an MCAP file with
+//! rosbag2 conventions. SIGINT/SIGTERM finish the file (summary, indexes) and exit 0. The last
+//! line of stdout is a JSON summary (messages per topic).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use dem_recorder::{
+    Compression, DEFAULT_TOPICS, McapWriter, Recorder, RecorderConfig, WriterOptions,
+    write_bag_metadata,
+};
+
+#[derive(Parser)]
+#[command(about = "Record the topics of a run (iceoryx2) into an MCAP file (rosbag2 conventions)")]
+struct Args {
+    /// Run id (a ROS 2 name token): the services are /dem/<run>/<topic>.
+    #[arg(long)]
+    run: String,
+    /// The MCAP file to write (truncated if it exists). Optional with --bag-dir.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Topics relative to the run, comma separated; a topic's type follows from its last
+    /// segment (cell_state, servo_input, servo_command, events, node_state, job_request,
+    /// job_progress, job_result).
+    #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_TOPICS.iter().map(|s| s.to_string()))]
+    topics: Vec<String>,
+    /// Make DIR a rosbag2 bag folder: the MCAP file goes into it (default name
+    /// <DIR name>_0.mcap) and DIR/metadata.yaml is written on exit.
+    #[arg(long)]
+    bag_dir: Option<PathBuf>,
+    /// Target uncompressed chunk size, bytes.
+    #[arg(long, default_value_t = mcap::WriteOptions::DEFAULT_CHUNK_SIZE)]
+    chunk_size: u64,
+    /// Close the open chunk and flush the file every this many milliseconds.
+    #[arg(long, default_value_t = 1000)]
+    flush_ms: u64,
+    /// Sleep after a poll that received nothing, microseconds.
+    #[arg(long, default_value_t = 200)]
+    poll_us: u64,
+    /// Chunk compression: zstd, lz4 or none.
+    #[arg(long, default_value = "zstd")]
+    compression: String,
+    /// iceoryx2 node name.
+    #[arg(long, default_value = "recorder")]
+    node_name: String,
+}
+
+/// The MCAP path: `--out`, which must lie in the bag folder if there is one, or
+/// `<DIR>/<DIR name>_0.mcap`.
+fn output_path(out: Option<&Path>, bag_dir: Option<&Path>) -> Result<PathBuf> {
+    match (out, bag_dir) {
+        (Some(out), None) => Ok(out.to_path_buf()),
+        (None, None) => bail!("give --out FILE.mcap, or --bag-dir DIR"),
+        (out, Some(dir)) => {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("creating bag folder {}", dir.display()))?;
+            let dir_c = dir
+                .canonicalize()
+                .with_context(|| format!("resolving bag folder {}", dir.display()))?;
+            match out {
+                None => {
+                    let name = dir_c
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_else(|| "bag".to_string());
+                    Ok(dir.join(format!("{name}_0.mcap")))
+                }
+                Some(out) => {
+                    let parent = match out.parent() {
+                        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+                        _ => PathBuf::from("."),
+                    };
+                    let parent_c = parent
+                        .canonicalize()
+                        .with_context(|| format!("resolving the folder of {}", out.display()))?;
+                    if parent_c != dir_c {
+                        bail!(
+                            "--out {} is not in the bag folder {}: a bag's files lie directly \
+                             in its folder (or omit --out)",
+                            out.display(),
+                            dir.display()
+                        );
+                    }
+                    Ok(out.to_path_buf())
+                }
+            }
+        }
+    }
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    dem_msgs::validate_token("run id", &args.run)?;
+    let compression = match args.compression.as_str() {
+        "zstd" => Compression::Zstd,
+        "lz4" => Compression::Lz4,
+        "none" => Compression::None,
+        other => bail!("--compression {other}: allowed zstd, lz4, none"),
+    };
+    let out = output_path(args.out.as_deref(), args.bag_dir.as_deref())?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+            .context("installing the SIGINT/SIGTERM handler")?;
+    }
+    let options = WriterOptions {
+        chunk_size: args.chunk_size,
+        compression,
+        ..WriterOptions::default()
+    };
+    let writer = McapWriter::create(&out, &options)?;
+    let cfg = RecorderConfig {
+        run: args.run.clone(),
+        topics: args.topics.clone(),
+        poll: Duration::from_micros(args.poll_us),
+        flush_every: Duration::from_millis(args.flush_ms),
+        node_name: args.node_name.clone(),
+    };
+    let mut recorder = Recorder::new(cfg, writer)?;
+    eprintln!(
+        "dem-recorder: recording {} of run {} into {}",
+        args.topics.join(", "),
+        args.run,
+        out.display()
+    );
+    let start = Instant::now();
+    let result = recorder.run(&stop);
+    // finish the file whatever happened, so what was recorded stays readable
+    let summary = recorder.finish()?;
+    result?;
+    let metadata = match &args.bag_dir {
+        Some(dir) => Some(write_bag_metadata(dir)?),
+        None => None,
+    };
+    let mut json = summary.to_json();
+    json["file"] = out.display().to_string().into();
+    json["run"] = args.run.into();
+    json["seconds"] = start.elapsed().as_secs_f64().into();
+    if let Some(m) = metadata {
+        json["bag_metadata"] = m.display().to_string().into();
+    }
+    println!("{json}");
+    Ok(())
+}

@@ -1,0 +1,29 @@
+//! `dem-recorder`: MCAP recording and replay of the DEM node system.
+//!
+//! * [`McapWriter`]: MCAP files with rosbag2 conventions (profile `ros2`, `ros2msg` schemas,
+//!   CDR payloads, QoS metadata), chunked so that a killed recorder leaves a readable file;
+//! * [`McapReader`]: files into typed, validated messages, through the summary or, for a
+//!   truncated file, linearly up to the last complete chunk;
+//! * [`Recorder`]: the fixed-size topics of a run, from iceoryx2 into a writer;
+//! * [`replay`]: a file back onto the iceoryx2 services, byte for byte;
+//! * [`write_bag_metadata`]: rosbag2's `metadata.yaml` for a bag folder.
+//!
+//! The binaries `dem-recorder` and `dem-replay` are thin shells over these.
+
+mod bag;
+mod kinds;
+mod reader;
+mod record;
+mod replay;
+pub mod rosbag2;
+mod writer;
+
+pub use bag::{bag_info, write_bag_metadata};
+pub use kinds::{AnyMessage, DEFAULT_TOPICS, FixedMessage, Kind, is_canonical, payload_bytes};
+pub use reader::{
+    MAX_CHUNK_BYTES, McapReader, RecordedMessage, Recording, Source, TopicInfo, Truncation,
+    topic_matches,
+};
+pub use record::{RecordSummary, Recorder, RecorderConfig, TopicCounts};
+pub use replay::{ReplayCounts, ReplayOptions, Speed, replay, replay_recording};
+pub use writer::{Compression, McapWriter, TopicStats, WriteStats, WriterOptions};
