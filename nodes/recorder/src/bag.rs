@@ -56,7 +56,12 @@ pub fn bag_info(dir: &Path) -> Result<BagInfo> {
 /// Writes `dir/metadata.yaml` (rosbag2 bag metadata, version 9) describing the `.mcap` files
 /// in `dir`; returns its path. The file is written to a temporary name and renamed.
 pub fn write_bag_metadata(dir: &Path) -> Result<PathBuf> {
-    let info = bag_info(dir)?;
+    write_bag_info(dir, &bag_info(dir)?)
+}
+
+/// Writes `dir/metadata.yaml` from `info` (e.g. [`crate::WriteStats::bag_info`] of a writer
+/// that just flushed, so the folder stays consistent while a recording runs); returns its path.
+pub fn write_bag_info(dir: &Path, info: &BagInfo) -> Result<PathBuf> {
     let path = dir.join("metadata.yaml");
     let tmp = dir.join(".metadata.yaml.tmp");
     std::fs::write(&tmp, info.metadata_yaml())

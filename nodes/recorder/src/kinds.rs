@@ -9,8 +9,8 @@
 use std::fmt::Debug;
 
 use dem_msgs::{
-    CellState, ContactSnapshot, Event, JobProgress, JobRequest, JobResult, MsgError, NodeState,
-    ParticleSnapshot, RosMessage, ServoCommand, ServoInput, topics,
+    CellState, ContactSnapshot, Event, JobProgress, JobRequest, JobResult, LifecycleCommand,
+    MsgError, NodeState, ParticleSnapshot, RosMessage, ServoCommand, ServoInput, topics,
 };
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -43,6 +43,7 @@ pub enum AnyMessage {
     JobRequest(JobRequest),
     JobProgress(JobProgress),
     JobResult(JobResult),
+    LifecycleCommand(LifecycleCommand),
     /// A particle snapshot (read from files only; not replayed).
     ParticleSnapshot(ParticleSnapshot),
     /// A contact snapshot (read from files only; not replayed).
@@ -85,6 +86,10 @@ macro_rules! with_fixed_kind {
             }
             $crate::Kind::JobResult => {
                 type $t = ::dem_msgs::JobResult;
+                $body
+            }
+            $crate::Kind::LifecycleCommand => {
+                type $t = ::dem_msgs::LifecycleCommand;
                 $body
             }
         }
@@ -180,6 +185,7 @@ kinds! {
     JobRequest => topics::JOB_REQUEST, stamp: |_m| 0;
     JobProgress => topics::JOB_PROGRESS, stamp: |m| m.header.stamp_ns;
     JobResult => topics::JOB_RESULT, stamp: |m| m.header.stamp_ns;
+    LifecycleCommand => topics::SERVO_LIFECYCLE, stamp: |m| m.header.stamp_ns;
 }
 
 /// The topics `dem-recorder` records by default: every fixed-size topic of the run except
@@ -193,6 +199,7 @@ pub const DEFAULT_TOPICS: &[&str] = &[
     topics::NODE_STATE,
     topics::JOB_PROGRESS,
     topics::JOB_RESULT,
+    topics::SERVO_LIFECYCLE,
 ];
 
 impl AnyMessage {
@@ -207,6 +214,7 @@ impl AnyMessage {
             AnyMessage::JobRequest(_) => JobRequest::TYPE_NAME,
             AnyMessage::JobProgress(_) => JobProgress::TYPE_NAME,
             AnyMessage::JobResult(_) => JobResult::TYPE_NAME,
+            AnyMessage::LifecycleCommand(_) => LifecycleCommand::TYPE_NAME,
             AnyMessage::ParticleSnapshot(_) => ParticleSnapshot::TYPE_NAME,
             AnyMessage::ContactSnapshot(_) => ContactSnapshot::TYPE_NAME,
         }
@@ -243,6 +251,7 @@ impl AnyMessage {
             AnyMessage::JobRequest(m) => m.to_cdr(),
             AnyMessage::JobProgress(m) => m.to_cdr(),
             AnyMessage::JobResult(m) => m.to_cdr(),
+            AnyMessage::LifecycleCommand(m) => m.to_cdr(),
             AnyMessage::ParticleSnapshot(m) => m.to_cdr(),
             AnyMessage::ContactSnapshot(m) => m.to_cdr(),
         }

@@ -18,7 +18,7 @@ mod replay;
 pub mod rosbag2;
 mod writer;
 
-pub use bag::{bag_info, write_bag_metadata};
+pub use bag::{bag_info, write_bag_info, write_bag_metadata};
 pub use kinds::{AnyMessage, DEFAULT_TOPICS, FixedMessage, Kind, is_canonical, payload_bytes};
 pub use reader::{
     MAX_CHUNK_BYTES, McapReader, RecordedMessage, Recording, Source, TopicInfo, Truncation,

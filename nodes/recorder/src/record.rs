@@ -2,11 +2,13 @@
 //! sample to an MCAP file.
 //!
 //! **Waiting.** The topics have no wake-up events (only the lock step has), so the recorder
-//! polls: it drains every subscriber with `receive()` and, when a pass found nothing, sleeps
-//! for [`RecorderConfig::poll`] (200 µs by default). A subscriber buffers
-//! [`dem_bus::ports::BUFFER`] samples and the oldest is overwritten when it is full, so the
-//! poll period bounds the burst rate that is recorded without loss (8 samples per topic per
-//! period, 40 kHz at 200 µs) while costing a few percent of one core.
+//! polls: it drains every subscriber with `receive()` and, when a pass found nothing, sleeps.
+//! The sleep starts at [`RecorderConfig::poll`] (200 µs) after a pass that received samples
+//! and doubles after each empty pass up to [`RecorderConfig::poll_max`] (1 ms). A subscriber
+//! buffers [`dem_bus::ports::BUFFER`] samples and the oldest is overwritten when it is full, so
+//! the sleep bounds the rate recorded without loss: 8 samples per topic per sleep, i.e. 40 kHz
+//! per topic while samples flow, 8 kHz for the first burst after a quiet spell. Idle, the
+//! recorder wakes 1000 times a second (about 3 % of one core here, for 7 topics).
 //!
 //! Every received sample is validated (`dem_msgs` `validate`) before it is written: a sample
 //! that fails is counted as invalid and not written (its CDR form would not be faithful).
@@ -24,7 +26,7 @@ use iceoryx2::prelude::Node;
 
 use crate::kinds::{FixedMessage, Kind, is_canonical};
 use crate::with_fixed_kind;
-use crate::writer::McapWriter;
+use crate::writer::{McapWriter, WriteStats};
 
 /// What and how to record.
 #[derive(Debug, Clone, PartialEq)]
@@ -34,8 +36,10 @@ pub struct RecorderConfig {
     /// Topics relative to the run; each one's type follows from its last segment
     /// ([`Kind::for_topic`]).
     pub topics: Vec<String>,
-    /// Sleep after a pass that received nothing.
+    /// Sleep after an empty pass that follows a pass with samples.
     pub poll: Duration,
+    /// Longest sleep: each further empty pass doubles the sleep up to this.
+    pub poll_max: Duration,
     /// Close the open chunk and flush the file this often (bounds what a kill loses).
     pub flush_every: Duration,
     /// iceoryx2 node name.
@@ -52,6 +56,7 @@ impl RecorderConfig {
                 .map(|t| t.to_string())
                 .collect(),
             poll: Duration::from_micros(200),
+            poll_max: Duration::from_millis(1),
             flush_every: Duration::from_secs(1),
             node_name: "recorder".to_string(),
         }
@@ -243,15 +248,31 @@ impl<W: Write + Seek> Recorder<W> {
     /// Records until `stop` is set (polling as the module doc says, flushing every
     /// `flush_every`), then takes what is still pending. Call [`finish`](Self::finish) after.
     pub fn run(&mut self, stop: &AtomicBool) -> Result<()> {
+        self.run_with(stop, |_| Ok(()))
+    }
+
+    /// Like [`run`](Self::run), calling `on_flush` with the writer's counts after every
+    /// periodic flush (then everything counted is on disk).
+    pub fn run_with(
+        &mut self,
+        stop: &AtomicBool,
+        mut on_flush: impl FnMut(&WriteStats) -> Result<()>,
+    ) -> Result<()> {
         let mut last_flush = Instant::now();
+        let max = self.cfg.poll_max.max(self.cfg.poll);
+        let mut sleep = self.cfg.poll;
         while !stop.load(Ordering::Relaxed) {
             let n = self.poll_once()?;
             if last_flush.elapsed() >= self.cfg.flush_every {
                 self.writer.flush()?;
+                on_flush(&self.writer.stats())?;
                 last_flush = Instant::now();
             }
             if n == 0 {
-                std::thread::sleep(self.cfg.poll);
+                std::thread::sleep(sleep);
+                sleep = (sleep * 2).min(max);
+            } else {
+                sleep = self.cfg.poll;
             }
         }
         while self.poll_once()? > 0 {}

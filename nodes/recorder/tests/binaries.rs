@@ -134,21 +134,26 @@ fn sigterm_and_sigint_finish_the_file_and_exit_zero() -> Result<()> {
 #[test]
 fn sigkill_leaves_every_flushed_message_readable() -> Result<()> {
     let run = unique_run("bin_kill");
-    let dir = scratch("binkill");
-    let out = dir.join("killed.mcap");
-    let mut child = spawn_recorder(&run, &["--out", &out.display().to_string()])?;
+    let bag = scratch("binkill").join("killed");
+    let mut child = spawn_recorder(&run, &["--bag-dir", &bag.display().to_string()])?;
     let node = ports::node(&format!("pub_{run}"))?;
     wait_for_subscribers(&node, &run)?;
     let (cells, events) = publish(&node, &run)?; // ends 300 ms after the last message: flushed
     child.kill()?;
     child.wait()?;
-    let rec = check_file(&out, &cells, &events)?;
+    let rec = check_file(&bag.join("killed_0.mcap"), &cells, &events)?;
     assert_eq!(rec.source, Source::Linear);
     let t = rec
         .truncation
         .as_ref()
         .context("a killed file is truncated")?;
     assert_eq!(t.lost_bytes, 0, "{t:?}");
+    // metadata.yaml follows the flushes: it counts what the file holds
+    let meta = std::fs::read_to_string(bag.join("metadata.yaml"))?;
+    assert!(
+        meta.contains(&format!("  message_count: {}\n", 2 * N)),
+        "{meta}"
+    );
     Ok(())
 }
 

@@ -41,12 +41,14 @@ fn write_all(options: &WriterOptions) -> Vec<u8> {
             .expect("write");
         w.write_stamped(&topic_of("job_result"), &job_result(k), 0)
             .expect("write");
+        w.write_stamped(&topic_of("servo_lifecycle"), &lifecycle_command(k), 0)
+            .expect("write");
         let t = T0 + 1_000_000 * k + 5;
         w.write(&topic_of("particles"), &particle_snapshot(k), t, t)
             .expect("write");
     }
     let (stats, out) = w.finish_into_inner().expect("finish");
-    assert_eq!(stats.messages(), 9 * N);
+    assert_eq!(stats.messages(), 10 * N);
     out.into_inner()
 }
 
@@ -83,6 +85,7 @@ fn check_all(rec: &Recording) {
     check_topic(rec, "job_request", job_request);
     check_topic(rec, "job_progress", job_progress);
     check_topic(rec, "job_result", job_result);
+    check_topic(rec, "servo_lifecycle", lifecycle_command);
     let snaps: Vec<&ParticleSnapshot> = rec
         .messages
         .iter()
@@ -118,7 +121,7 @@ fn every_fixed_type_round_trips_through_summary_and_linear_reads() {
     let rec = reader.read().expect("read");
     assert_eq!(rec.source, Source::Summary);
     assert!(rec.is_complete());
-    assert_eq!(rec.message_count() as u64, 9 * N);
+    assert_eq!(rec.message_count() as u64, 10 * N);
     check_all(&rec);
     let lin = reader.read_linear().expect("linear read");
     assert_eq!(lin.source, Source::Linear);
@@ -142,7 +145,7 @@ fn every_compression_and_tiny_chunks_round_trip() {
                 .expect("read");
             check_all(&rec);
             if chunk_size == 64 {
-                assert!(rec.chunks as u64 >= 9 * N, "one message per chunk");
+                assert!(rec.chunks as u64 >= 10 * N, "one message per chunk");
             }
         }
     }
@@ -172,6 +175,7 @@ fn file_follows_rosbag2_conventions() {
         JobRequest::TYPE_NAME,
         JobProgress::TYPE_NAME,
         JobResult::TYPE_NAME,
+        LifecycleCommand::TYPE_NAME,
         ParticleSnapshot::TYPE_NAME,
     ];
     want.sort_unstable();
@@ -190,15 +194,15 @@ fn file_follows_rosbag2_conventions() {
         ),
         "{qos}"
     );
-    assert_eq!(summary.channels.len(), 9);
+    assert_eq!(summary.channels.len(), 10);
     for c in summary.channels.values() {
         assert!(c.topic.starts_with("/dem/roundtrip/"), "{}", c.topic);
         assert_eq!(c.message_encoding, "cdr");
         assert_eq!(c.metadata.get("offered_qos_profiles"), Some(&qos));
     }
     let stats = summary.stats.as_ref().expect("statistics");
-    assert_eq!(stats.message_count, 9 * N);
-    assert_eq!(stats.channel_count, 9);
+    assert_eq!(stats.message_count, 10 * N);
+    assert_eq!(stats.channel_count, 10);
     // the rosbag2 metadata record: version 9 with the counts
     let meta: Vec<_> = summary
         .metadata_indexes
@@ -213,7 +217,7 @@ fn file_follows_rosbag2_conventions() {
         "{yaml}"
     );
     assert!(
-        yaml.contains(&format!("message_count: {}", 9 * N)),
+        yaml.contains(&format!("message_count: {}", 10 * N)),
         "{yaml}"
     );
     assert!(

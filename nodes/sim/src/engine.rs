@@ -9,7 +9,7 @@
 //!    (particle displacements and cell deformation, see [`crate::neighbors`]);
 //! 3. **contact detection and forces** — the paper's contact law on every candidate pair
 //!    ([`crate::forces`]);
-//! 4. **integration, second half** — gather the net force and torque of each disk (in a fixed
+//! 4. **integration, second half** — add up the net force and torque of each disk (in a fixed
 //!    order), `v' <- (I + dt/2 L)^-1 (v' + dt/2 F/m)`, `omega += dt/2 T/I`;
 //! 5. **blow-up checks** — NaN, overlap beyond a bound, kinetic-energy jumps.
 //!
@@ -27,9 +27,7 @@ use serde::{Deserialize, Serialize};
 use crate::cell::{Cell, Mat2, Vec2};
 
 use crate::error::{SimError, SimResult};
-use crate::forces::{
-    Accumulated, Body, ForceInputs, PAIR_CHUNK, contact_forces, contact_forces_accumulate,
-};
+use crate::forces::{Accumulated, Body, ForceInputs, WorstOverlap, contact_forces_accumulate};
 use crate::neighbors::NeighborList;
 use crate::params::ContactLaw;
 use crate::particles::Particles;
@@ -112,51 +110,10 @@ impl Default for BlowUpLimits {
     }
 }
 
-/// Net force gathering: for each particle, the pairs it belongs to, in pair order.
-#[derive(Debug, Clone, Default)]
-struct Gather {
-    offsets: Vec<u32>,
-    /// `pair << 1 | 1` when the particle is the pair's `j`, `pair << 1` when it is `i`.
-    entries: Vec<u32>,
-    built_for: u64,
-}
-
-impl Gather {
-    fn build(&mut self, n: usize, list: &NeighborList) {
-        self.offsets.clear();
-        self.offsets.resize(n + 1, 0);
-        for p in &list.pairs {
-            self.offsets[p.i as usize + 1] += 1;
-            self.offsets[p.j as usize + 1] += 1;
-        }
-        for k in 0..n {
-            self.offsets[k + 1] += self.offsets[k];
-        }
-        let mut fill: Vec<u32> = self.offsets[..n].to_vec();
-        self.entries.clear();
-        self.entries.resize(2 * list.pairs.len(), 0);
-        for (k, p) in list.pairs.iter().enumerate() {
-            let k = k as u32;
-            self.entries[fill[p.i as usize] as usize] = k << 1;
-            fill[p.i as usize] += 1;
-            self.entries[fill[p.j as usize] as usize] = (k << 1) | 1;
-            fill[p.j as usize] += 1;
-        }
-        self.built_for = list.builds;
-    }
-}
-
-/// How net forces are formed (both give bit-identical results; the choice is speed only).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub enum ForcePath {
-    /// Accumulate in the pair loop with one thread or a single chunk, else gather.
-    #[default]
-    Auto,
-    /// Sequential pair loop accumulating net forces directly.
-    Accumulate,
-    /// Parallel pair chunks, then a per-disk gather in pair order.
-    Gather,
-}
+/// Pair blocks of the force stage: fixed, so that the summation order (and hence every bit
+/// of the result) does not depend on the number of threads; at most this many threads work
+/// on the pair loop at once.
+pub const FORCE_BLOCKS: usize = 2;
 
 /// What one step did, for monitoring.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -176,13 +133,9 @@ pub struct Engine {
     /// Identity of the per-disk constants the caches were built from (addresses and length
     /// of the radius, mass and inertia arrays): a different state rebuilds them.
     cache_key: [usize; 4],
-    force_on_j: Vec<Vec2>,
     acc: Vec<Accumulated>,
-    gather: Gather,
     /// Blow-up limits (configurable).
     pub limits: BlowUpLimits,
-    /// How net forces are formed.
-    pub force_path: ForcePath,
     last_kinetic: Option<(u64, f64)>,
     /// Neighbour-list rebuilds done by this engine.
     pub rebuilds: u64,
@@ -218,11 +171,6 @@ impl Engine {
         if state.neighbors.builds == 0 {
             state.neighbors.rebuild(&mut state.particles, &state.cell)?;
             self.rebuilds += 1;
-        }
-        if self.gather.built_for != state.neighbors.builds
-            || self.gather.offsets.len() != state.particles.len() + 1
-        {
-            self.gather.build(state.particles.len(), &state.neighbors);
         }
         if !state.forces_current {
             self.update_positions(state);
@@ -269,21 +217,16 @@ impl Engine {
     /// Contact forces, net force and torque of every disk and, with `kick = Some((dt, M))`,
     /// the second half kick `v' <- M (v' + dt/2 F/m)`, `omega += dt/2 T/I`.
     ///
-    /// With one thread (or a packing of a single chunk) the pair loop accumulates net forces
-    /// directly; otherwise pairs are evaluated in parallel chunks and each disk gathers its
-    /// pairs in pair order. Both add the same terms in the same order: bit-identical results.
+    /// The pair list is cut into [`FORCE_BLOCKS`] contiguous blocks, a number fixed
+    /// independently of the thread count. Each block accumulates the net forces of its pairs
+    /// into its own buffer, in pair order (blocks run in parallel when threads are available);
+    /// each disk then adds the blocks' buffers in block order. The arithmetic is the same for
+    /// any number of threads, so results are bit-identical.
     fn forces_and_kick(
         &mut self,
         state: &mut SimState,
         kick: Option<(f64, Mat2)>,
     ) -> SimResult<f64> {
-        let sequential = match self.force_path {
-            ForcePath::Auto => {
-                rayon::current_num_threads() == 1 || state.neighbors.pairs.len() <= PAIR_CHUNK
-            }
-            ForcePath::Accumulate => true,
-            ForcePath::Gather => false,
-        };
         let SimState {
             particles,
             cell,
@@ -300,29 +243,31 @@ impl Engine {
             l: &cell.l,
             dt: *dt,
         };
-        let worst = if sequential {
-            self.acc.resize(particles.len(), Accumulated::default());
-            contact_forces_accumulate(
-                &inputs,
-                particles,
-                &neighbors.pairs,
-                &mut neighbors.ut,
-                &mut neighbors.fnorm,
-                &mut neighbors.ftan,
-                &mut self.acc,
-            )
-        } else {
-            self.force_on_j.resize(neighbors.pairs.len(), Vec2::zeros());
-            contact_forces(
-                &inputs,
-                particles,
-                &neighbors.pairs,
-                &mut neighbors.ut,
-                &mut neighbors.fnorm,
-                &mut neighbors.ftan,
-                &mut self.force_on_j,
-            )
-        };
+        let n = particles.len();
+        let m = neighbors.pairs.len();
+        let block = m.div_ceil(FORCE_BLOCKS).max(1);
+        self.acc.resize(FORCE_BLOCKS * n, Accumulated::default());
+        let particles_ref: &Particles = particles;
+        let worst = self
+            .acc
+            .par_chunks_mut(n.max(1))
+            .zip(neighbors.pairs.par_chunks(block))
+            .zip(neighbors.ut.par_chunks_mut(block))
+            .zip(neighbors.fnorm.par_chunks_mut(block))
+            .zip(neighbors.ftan.par_chunks_mut(block))
+            .enumerate()
+            .map(|(b, ((((acc, pairs), ut), fnorm), ftan))| {
+                let mut w =
+                    contact_forces_accumulate(&inputs, particles_ref, pairs, ut, fnorm, ftan, acc);
+                w.pair += b * block;
+                w
+            })
+            .reduce(WorstOverlap::default, crate::forces::worse);
+        // blocks beyond the last non-empty one (fewer pairs than blocks) hold no pairs
+        let used = m.div_ceil(block).min(FORCE_BLOCKS);
+        for acc in self.acc.chunks_mut(n.max(1)).skip(used) {
+            acc.iter_mut().for_each(|a| *a = Accumulated::default());
+        }
         if worst.ratio.is_nan() || worst.ratio > self.limits.max_overlap {
             let p = neighbors.pairs[worst.pair];
             return Err(SimError::BlowUp {
@@ -337,17 +282,13 @@ impl Engine {
                 cause: "time step too large for the stiffness (lower c), a servo driving the cell too fast, or kappa too small for the pressure",
             });
         }
-        if sequential {
-            self.kick_accumulated(state, kick);
-        } else {
-            self.gather_forces(state, kick);
-        }
+        self.combine_and_kick(state, kick);
         Ok(worst.ratio)
     }
 
-    /// Torques from the accumulated tangential forces and the second half kick (sequential
-    /// path of [`Engine::forces_and_kick`]).
-    fn kick_accumulated(&mut self, state: &mut SimState, kick: Option<(f64, Mat2)>) {
+    /// Net force and torque of every disk from the blocks' buffers (added in block order) and
+    /// the second half kick.
+    fn combine_and_kick(&mut self, state: &mut SimState, kick: Option<(f64, Mat2)>) {
         let Particles {
             radius,
             v,
@@ -356,38 +297,8 @@ impl Engine {
             torque,
             ..
         } = &mut state.particles;
-        let per_disk = radius.iter().zip(&self.reciprocals);
-        let state_out = v
-            .iter_mut()
-            .zip(omega.iter_mut())
-            .zip(force.iter_mut().zip(torque.iter_mut()));
-        for ((a, (r, [inv_m, inv_i])), ((v, omega), (f, t))) in
-            self.acc.iter().zip(per_disk).zip(state_out)
-        {
-            *t = -r * a.ft_sum;
-            *f = a.force;
-            if let Some((dt, mk)) = kick {
-                *v = mk * (*v + a.force * (0.5 * dt * inv_m));
-                *omega += 0.5 * dt * *t * inv_i;
-            }
-        }
-    }
-
-    /// Net force and torque of every disk gathered in pair order (parallel path of
-    /// [`Engine::forces_and_kick`]), and the second half kick.
-    fn gather_forces(&mut self, state: &mut SimState, kick: Option<(f64, Mat2)>) {
-        let Particles {
-            radius,
-            v,
-            omega,
-            force,
-            torque,
-            ..
-        } = &mut state.particles;
-        let recip = &self.reciprocals;
-        let ftan = &state.neighbors.ftan;
-        let fj = &self.force_on_j;
-        let g = &self.gather;
+        let n = radius.len();
+        let (acc, recip) = (&self.acc, &self.reciprocals);
         v.par_chunks_mut(PARTICLE_CHUNK)
             .zip(omega.par_chunks_mut(PARTICLE_CHUNK))
             .zip(force.par_chunks_mut(PARTICLE_CHUNK))
@@ -397,23 +308,18 @@ impl Engine {
                 let base = chunk * PARTICLE_CHUNK;
                 for k in 0..v.len() {
                     let p = base + k;
-                    let mut f = Vec2::zeros();
-                    let mut ft_sum = 0.0;
-                    for &e in &g.entries[g.offsets[p] as usize..g.offsets[p + 1] as usize] {
-                        let pair = (e >> 1) as usize;
-                        if e & 1 == 1 {
-                            f += fj[pair];
-                        } else {
-                            f -= fj[pair];
-                        }
-                        ft_sum += ftan[pair];
+                    let mut sum = acc[p];
+                    for b in 1..FORCE_BLOCKS {
+                        let a = acc[b * n + p];
+                        sum.force += a.force;
+                        sum.ft_sum += a.ft_sum;
                     }
-                    let t = -radius[p] * ft_sum;
-                    force[k] = f;
+                    let t = -radius[p] * sum.ft_sum;
+                    force[k] = sum.force;
                     torque[k] = t;
                     if let Some((dt, m)) = kick {
                         let [inv_m, inv_i] = recip[p];
-                        v[k] = m * (v[k] + f * (0.5 * dt * inv_m));
+                        v[k] = m * (v[k] + sum.force * (0.5 * dt * inv_m));
                         omega[k] += 0.5 * dt * t * inv_i;
                     }
                 }
@@ -505,7 +411,6 @@ impl Engine {
         let mut report = StepReport::default();
         if state.neighbors.needs_rebuild(&state.cell, max_disp2, r_max) {
             state.neighbors.rebuild(&mut state.particles, &state.cell)?;
-            self.gather.build(state.particles.len(), &state.neighbors);
             self.update_positions(state);
             self.rebuilds += 1;
             report.rebuilt = true;

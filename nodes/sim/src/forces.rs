@@ -188,8 +188,9 @@ impl<'a> Kernel<'a> {
     }
 }
 
+/// The worse of two overlaps: larger ratio, ties by smaller pair index (exact, order-free).
 #[inline]
-fn worse(a: WorstOverlap, b: WorstOverlap) -> WorstOverlap {
+pub fn worse(a: WorstOverlap, b: WorstOverlap) -> WorstOverlap {
     // exact and order-independent: larger ratio wins, ties by smaller pair index
     if b.ratio > a.ratio || (b.ratio == a.ratio && b.pair < a.pair && b.ratio > 0.0) {
         b
@@ -238,10 +239,9 @@ pub fn contact_forces(
         .reduce(WorstOverlap::default, worse)
 }
 
-/// Sequential variant: evaluates every pair and accumulates the net force and the sum of
-/// tangential forces of each disk directly, in pair order. Each disk then receives exactly the
-/// same sequence of additions as the per-disk gather of the parallel variant (zero
-/// contributions of separated pairs included), so both give bit-identical results.
+/// Evaluates a run of pairs and accumulates the net force and the sum of tangential forces of
+/// each disk into `acc` (zeroed first), in pair order. Returns the worst overlap with its pair
+/// index relative to `pairs`.
 #[allow(clippy::too_many_arguments)]
 pub fn contact_forces_accumulate(
     inp: &ForceInputs<'_>,

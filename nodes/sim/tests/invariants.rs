@@ -138,19 +138,3 @@ fn love_weber_equals_boundary_stress_in_equilibrium() {
         "the boundary estimate must differ out of equilibrium"
     );
 }
-
-#[test]
-fn accumulating_and_gathering_net_forces_give_bit_identical_states() {
-    use dem_sim::engine::ForcePath;
-    let run_with = |path: ForcePath| {
-        with_threads(2, || {
-            let mut lab = deforming_lab();
-            lab.engine_mut().force_path = path;
-            run(&mut lab, 100);
-            lab
-        })
-    };
-    let a = run_with(ForcePath::Accumulate);
-    let b = run_with(ForcePath::Gather);
-    assert_eq!(checkpoint::digest(&a), checkpoint::digest(&b));
-}

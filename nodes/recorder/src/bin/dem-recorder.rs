@@ -11,7 +11,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use dem_recorder::{
     Compression, DEFAULT_TOPICS, McapWriter, Recorder, RecorderConfig, WriterOptions,
-    write_bag_metadata,
+    write_bag_info, write_bag_metadata,
 };
 
 #[derive(Parser)]
@@ -25,7 +25,7 @@ struct Args {
     out: Option<PathBuf>,
     /// Topics relative to the run, comma separated; a topic's type follows from its last
     /// segment (cell_state, servo_input, servo_command, events, node_state, job_request,
-    /// job_progress, job_result).
+    /// job_progress, job_result, servo_lifecycle).
     #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_TOPICS.iter().map(|s| s.to_string()))]
     topics: Vec<String>,
     /// Make DIR a rosbag2 bag folder: the MCAP file goes into it (default name
@@ -38,9 +38,12 @@ struct Args {
     /// Close the open chunk and flush the file every this many milliseconds.
     #[arg(long, default_value_t = 1000)]
     flush_ms: u64,
-    /// Sleep after a poll that received nothing, microseconds.
+    /// Sleep after an empty poll that follows one with samples, microseconds.
     #[arg(long, default_value_t = 200)]
     poll_us: u64,
+    /// Longest sleep between polls (each empty poll doubles the sleep up to this), microseconds.
+    #[arg(long, default_value_t = 1000)]
+    poll_max_us: u64,
     /// Chunk compression: zstd, lz4 or none.
     #[arg(long, default_value = "zstd")]
     compression: String,
@@ -118,6 +121,7 @@ fn main() -> Result<()> {
         run: args.run.clone(),
         topics: args.topics.clone(),
         poll: Duration::from_micros(args.poll_us),
+        poll_max: Duration::from_micros(args.poll_max_us),
         flush_every: Duration::from_millis(args.flush_ms),
         node_name: args.node_name.clone(),
     };
@@ -129,7 +133,21 @@ fn main() -> Result<()> {
         out.display()
     );
     let start = Instant::now();
-    let result = recorder.run(&stop);
+    // in a bag folder, metadata.yaml follows every flush, so it matches the file even after a
+    // kill; on a normal exit it is rewritten from the finished file
+    let file_name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let result = match &args.bag_dir {
+        Some(dir) => {
+            write_bag_info(dir, &recorder.writer_mut().stats().bag_info(&file_name))?;
+            recorder.run_with(&stop, |stats| {
+                write_bag_info(dir, &stats.bag_info(&file_name)).map(|_| ())
+            })
+        }
+        None => recorder.run(&stop),
+    };
     // finish the file whatever happened, so what was recorded stays readable
     let summary = recorder.finish()?;
     result?;

@@ -150,6 +150,17 @@ pub fn job_result(k: u64) -> JobResult {
     .expect("job result")
 }
 
+pub fn lifecycle_command(k: u64) -> LifecycleCommand {
+    LifecycleCommand::new(
+        header(k),
+        "servo_a",
+        LifecycleTransition::DeactivateAtStep,
+        4_000_050_017 + k,
+        k,
+    )
+    .expect("lifecycle command")
+}
+
 pub fn particle_snapshot(k: u64) -> ParticleSnapshot {
     let particles = (0..3)
         .map(|i| {

@@ -15,8 +15,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail, ensure};
-use clap::{Parser, ValueEnum};
-use dem_sim::engine::ForcePath;
+use clap::Parser;
 use dem_sim::lammps::{self, MassConvention};
 use dem_sim::{Cell, ContactLaw, DampingModel, Engine, Mat2, Particles, SimState, Vec2};
 use rayon::prelude::*;
@@ -63,44 +62,12 @@ struct Args {
     /// Axial strain rate of --deform (1/time, compression positive).
     #[arg(long, default_value_t = 1e-4)]
     rate: f64,
-    /// How net forces are formed (`Engine::force_path`).
-    #[arg(long, value_enum, default_value_t = PathArg::Auto)]
-    force_path: PathArg,
     /// Instead of the engine, time a trivially parallel loop on 1 and on --threads threads.
     #[arg(long)]
     calibrate_parallel: bool,
     /// Elements of the --calibrate-parallel loop.
     #[arg(long, default_value_t = 100_000_000)]
     calibrate_elements: u64,
-}
-
-/// `--force-path` values.
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum PathArg {
-    /// Sequential accumulation on one thread, parallel chunks and gather otherwise.
-    Auto,
-    /// Sequential pair loop accumulating net forces.
-    Accumulate,
-    /// Parallel pair chunks, then a per-disk gather.
-    Gather,
-}
-
-impl PathArg {
-    fn engine(self) -> ForcePath {
-        match self {
-            PathArg::Auto => ForcePath::Auto,
-            PathArg::Accumulate => ForcePath::Accumulate,
-            PathArg::Gather => ForcePath::Gather,
-        }
-    }
-
-    fn name(self) -> &'static str {
-        match self {
-            PathArg::Auto => "auto",
-            PathArg::Accumulate => "accumulate",
-            PathArg::Gather => "gather",
-        }
-    }
 }
 
 /// A JSON number (`null` for non-finite values).
@@ -203,7 +170,6 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
     };
     let pool = pool(args.threads)?;
     let mut engine = Engine::new();
-    engine.force_path = args.force_path.engine();
     let (seconds, rebuilds) = pool.install(|| -> Result<(f64, u64)> {
         engine.ensure_ready(&mut state)?;
         for _ in 0..args.warmup {
@@ -235,7 +201,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.steps as f64 / rebuilds.max(1) as f64
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"deform\":{},\"pairs_per_particle\":{},\"force_path\":\"{}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"deform\":{},\"pairs_per_particle\":{}}}",
         args.steps,
         args.threads,
         num(seconds),
@@ -243,7 +209,6 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         num(contacts),
         args.deform,
         num(pairs),
-        args.force_path.name(),
     );
     Ok(())
 }
