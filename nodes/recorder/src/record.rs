@@ -8,7 +8,7 @@
 //! buffers [`dem_bus::ports::BUFFER`] samples and the oldest is overwritten when it is full, so
 //! the sleep bounds the rate recorded without loss: 8 samples per topic per sleep, i.e. 40 kHz
 //! per topic while samples flow, 8 kHz for the first burst after a quiet spell. Idle, the
-//! recorder wakes 1000 times a second (about 3 % of one core here, for 7 topics).
+//! recorder wakes 1000 times a second (about 3 % of one core here for the default topics).
 //!
 //! Every received sample is validated (`dem_msgs` `validate`) before it is written: a sample
 //! that fails is counted as invalid and not written (its CDR form would not be faithful).
