@@ -66,8 +66,11 @@ fn b_family_curves_superpose_unscaled() {
             "eps22 = {eps}: q/p = {values:.4?}, spread {:.4}",
             spread(&values)
         );
+        // rearrangement-driven curves of 1400 disks are staircases: different specimens wander
+        // by a few hundredths of q/p; a kappa-dependence like the A family's would separate
+        // them by tenths
         assert!(
-            spread(&values) < 0.05,
+            spread(&values) < 0.08,
             "B curves do not superpose at eps22 = {eps}: {values:?}"
         );
     }

@@ -13,5 +13,6 @@
 pub mod convert;
 pub mod lockstep;
 pub mod ports;
+pub mod state;
 
 pub use lockstep::{LockstepConfig, ServoEnd, SimEnd};

@@ -194,6 +194,10 @@ pub struct Lab {
     pub commands: u64,
     #[serde(skip)]
     engine: Engine,
+    /// Stress of the last measured state, keyed by step, time and list build (a pass over the
+    /// contacts is not repeated for the same state).
+    #[serde(skip)]
+    stress_cache: Option<([u64; 3], [f64; 3])>,
 }
 
 /// Kind name of a `Lab` checkpoint.
@@ -216,6 +220,7 @@ impl Lab {
             scale,
             commands: 0,
             engine: Engine::new(),
+            stress_cache: None,
         }
     }
 
@@ -227,7 +232,19 @@ impl Lab {
     /// Current Love-Weber stress `[s11, s22, s12]` (force/length, compression positive).
     pub fn stress(&mut self) -> SimResult<[f64; 3]> {
         self.engine.ensure_ready(&mut self.sim)?;
-        Ok(stress_components(&self.sim))
+        let key = [
+            self.sim.step,
+            self.sim.time.to_bits(),
+            self.sim.neighbors.builds,
+        ];
+        if let Some((k, stress)) = self.stress_cache
+            && k == key
+        {
+            return Ok(stress);
+        }
+        let stress = stress_components(&self.sim);
+        self.stress_cache = Some((key, stress));
+        Ok(stress)
     }
 
     /// One control period: measure, ask the servo, take `control_period` steps.

@@ -46,6 +46,10 @@ struct Args {
     /// iceoryx2 node name.
     #[arg(long, default_value = "sim")]
     node_name: String,
+    /// Refresh the network diagnostics of the published cell state (rattlers, unbalanced
+    /// forces, coordination: a pass over the contacts) every this many periods; 0: never.
+    #[arg(long, default_value_t = 10)]
+    diagnostics_every: u64,
 }
 
 fn parse_targets(text: &str) -> Result<Targets> {
@@ -92,6 +96,16 @@ fn main() -> Result<()> {
         ..LockstepConfig::default()
     };
     let mut link = SimEnd::new(&args.run, &args.node_name, cfg)?;
+    let state_node = dem_bus::ports::node(&format!("{}_state", args.node_name))?;
+    let cell_pub = dem_bus::ports::pubsub::<dem_msgs::CellState>(
+        &state_node,
+        &args.run,
+        dem_msgs::topics::CELL_STATE,
+    )?
+    .publisher_builder()
+    .create()
+    .context("creating the cell_state publisher")?;
+    let mut net = dem_bus::state::NetworkDiagnostics::measure(&mut lab)?;
     link.set_handover(lab.servo.name(), lab.servo.state());
     let mut traj = match &args.trajectory {
         Some(p) => Some(std::io::BufWriter::new(
@@ -128,6 +142,21 @@ fn main() -> Result<()> {
             writeln!(w, "{step},{},{}", hex3(stress), hex3(rate))?;
         }
         done += 1;
+        if args.diagnostics_every > 0 && done.is_multiple_of(args.diagnostics_every) {
+            net = dem_bus::state::NetworkDiagnostics::measure(&mut lab)?;
+        }
+        // the stress of the new boundary is computed (and cached) by the next control step
+        // anyway; publishing the state of the boundary just reached costs one message
+        let boundary_stress = lab.stress()?;
+        match dem_bus::state::cell_state(&lab, boundary_stress, &net) {
+            Ok(msg) => {
+                cell_pub.send_copy(msg).context("publishing cell_state")?;
+            }
+            Err(e) => eprintln!(
+                "dem-sim: cell_state not published at step {}: {e}",
+                lab.sim.step
+            ),
+        }
     }
     if let Some(mut w) = traj {
         w.flush()?;
