@@ -11,6 +11,7 @@
 //! The engine (`dem-sim`) and the laws (`dem-servo`) know nothing of this crate.
 
 pub mod convert;
+pub mod jobs;
 pub mod lockstep;
 pub mod ports;
 pub mod state;

@@ -61,6 +61,30 @@ enum Cmd {
         #[command(subcommand)]
         cmd: ServoCmd,
     },
+    /// Publish an MCAP log back onto its topics (runs `dem-replay` with these arguments,
+    /// e.g. `dem replay run.mcap --run other --topics cell_state --realtime`).
+    Replay {
+        /// Arguments of dem-replay (see `dem replay -- --help`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// Record topics of a run to MCAP (runs `dem-recorder` with these arguments, e.g.
+    /// `dem record --run demo --out demo.mcap --bag-dir demo_bag`).
+    Record {
+        /// Arguments of dem-recorder (see `dem record -- --help`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+}
+
+/// Runs a sibling binary with `args`, passing its exit code through.
+fn delegate(exec: &str, args: &[String]) -> Result<i32, String> {
+    let path = proc::resolve_exec(exec, std::path::Path::new("."))?;
+    let status = std::process::Command::new(&path)
+        .args(args)
+        .status()
+        .map_err(|e| format!("running {}: {e}", path.display()))?;
+    Ok(status.code().unwrap_or(1))
 }
 
 #[derive(Subcommand)]
@@ -243,6 +267,8 @@ fn run(cli: Cli) -> Result<i32> {
             ServoCmd::Swap(a) => servo::swap(&a),
             ServoCmd::Lifecycle(a) => servo::lifecycle(&a).map(|()| 0),
         },
+        Cmd::Replay { args } => delegate("dem-replay", &args).map_err(|e| anyhow!(e)),
+        Cmd::Record { args } => delegate("dem-recorder", &args).map_err(|e| anyhow!(e)),
     }
 }
 

@@ -3,6 +3,9 @@
 //! the final checkpoint and the boundary-by-boundary trajectory. The last line of stdout is a
 //! JSON summary. SIGINT/SIGTERM stop the run at the next control boundary; the checkpoint and
 //! the trajectory up to there are still written (nothing computed is lost).
+//!
+//! With `--serve` the node instead answers jobs ([`dem_bus::jobs::Job`]) on the
+//! request-response service `/dem/<run>/jobs` until a `shutdown` job or a signal.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -10,7 +13,16 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use dem_bus::jobs::Job;
 use dem_bus::lockstep::{LockstepConfig, SimEnd};
+use dem_bus::ports::Svc;
+use dem_bus::state::NetworkDiagnostics;
+use dem_msgs::{Header, JobStatus};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::Node;
 use dem_servo::{ComponentMode, Targets};
 use dem_sim::checkpoint;
 use dem_sim::programme::{LAB_CHECKPOINT, Lab};
@@ -21,16 +33,16 @@ struct Args {
     /// Run id (a ROS 2 name token): services are /dem/<run>/...
     #[arg(long)]
     run: String,
-    /// Lab checkpoint to start from.
+    /// Lab checkpoint to start from (optional with --serve).
     #[arg(long)]
-    checkpoint: PathBuf,
+    checkpoint: Option<PathBuf>,
     /// Targets of the stage, `mode:value` for 11, 22, 12 with mode `stress` (force/length) or
     /// `rate` (strain rate, 1/time, compression positive); default: those of the checkpoint.
     #[arg(long)]
     targets: Option<String>,
-    /// Control periods to run.
+    /// Control periods to run (required without --serve).
     #[arg(long)]
-    periods: u64,
+    periods: Option<u64>,
     /// Final checkpoint.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -50,6 +62,9 @@ struct Args {
     /// forces, coordination: a pass over the contacts) every this many periods; 0: never.
     #[arg(long, default_value_t = 10)]
     diagnostics_every: u64,
+    /// Serve jobs on /dem/<run>/jobs instead of running one stage.
+    #[arg(long)]
+    serve: bool,
 }
 
 fn parse_targets(text: &str) -> Result<Targets> {
@@ -84,18 +99,116 @@ fn hex3(v: [f64; 3]) -> String {
         .join(",")
 }
 
+type Traj = std::io::BufWriter<std::fs::File>;
+
+/// What the per-period loop needs, shared by the one-stage and the serve modes.
+struct Stage {
+    link: SimEnd,
+    cell_pub: Publisher<Svc, dem_msgs::CellState, ()>,
+    net: NetworkDiagnostics,
+    diagnostics_every: u64,
+    stop: Arc<AtomicBool>,
+}
+
+/// How a run of periods ended.
+struct StageEnd {
+    done: u64,
+    interrupted: bool,
+    ratio_reached: bool,
+}
+
+impl Stage {
+    /// Runs up to `periods` control periods in lock step with the servo, publishing the cell
+    /// state at every boundary; stops early on a signal or once `s22 >= ratio * s11`.
+    fn run(
+        &mut self,
+        lab: &mut Lab,
+        periods: u64,
+        mut traj: Option<&mut Traj>,
+        stop_stress_ratio: Option<f64>,
+    ) -> Result<StageEnd> {
+        let mut done = 0u64;
+        let mut interrupted = false;
+        let mut ratio_reached = false;
+        for _ in 0..periods {
+            if self.stop.load(Ordering::Relaxed) {
+                eprintln!(
+                    "dem-sim: stopped by signal at step {} after {done} periods",
+                    lab.sim.step
+                );
+                interrupted = true;
+                break;
+            }
+            let mut rate = [0.0; 3];
+            let step = lab.sim.step;
+            let link = &mut self.link;
+            let stress = lab.control_step_with(|targets, obs| {
+                rate = link
+                    .exchange(targets, obs)
+                    .map_err(|e| dem_sim::SimError::invalid("lock step", step, e.to_string()))?;
+                Ok(rate)
+            })?;
+            if let Some(w) = traj.as_deref_mut() {
+                writeln!(w, "{step},{},{}", hex3(stress), hex3(rate))?;
+            }
+            done += 1;
+            if self.diagnostics_every > 0 && done.is_multiple_of(self.diagnostics_every) {
+                self.net = NetworkDiagnostics::measure(lab)?;
+            }
+            // the stress of the new boundary is computed (and cached) by the next control step
+            // anyway; publishing the state of the boundary just reached costs one message
+            let boundary_stress = lab.stress()?;
+            match dem_bus::state::cell_state(lab, boundary_stress, &self.net) {
+                Ok(msg) => {
+                    self.cell_pub
+                        .send_copy(msg)
+                        .context("publishing cell_state")?;
+                }
+                Err(e) => eprintln!(
+                    "dem-sim: cell_state not published at step {}: {e}",
+                    lab.sim.step
+                ),
+            }
+            if let Some(r) = stop_stress_ratio
+                && boundary_stress[1] >= r * boundary_stress[0]
+            {
+                ratio_reached = true;
+                break;
+            }
+        }
+        Ok(StageEnd {
+            done,
+            interrupted,
+            ratio_reached,
+        })
+    }
+
+    /// Makes `lab` the lab of the stage: hands its servo state over and measures its network.
+    fn adopt(&mut self, lab: &mut Lab) -> Result<()> {
+        self.net = NetworkDiagnostics::measure(lab)?;
+        self.link.set_handover(lab.servo.name(), lab.servo.state());
+        Ok(())
+    }
+}
+
 fn main() -> Result<()> {
     let args = Args::parse();
-    let mut lab: Lab = checkpoint::load(&args.checkpoint, LAB_CHECKPOINT)?;
-    if let Some(t) = &args.targets {
-        lab.targets = parse_targets(t)?;
+    if !args.serve && (args.checkpoint.is_none() || args.periods.is_none()) {
+        bail!("--checkpoint and --periods are required (unless --serve)");
+    }
+    let mut lab: Option<Lab> = match &args.checkpoint {
+        Some(p) => Some(checkpoint::load(p, LAB_CHECKPOINT)?),
+        None => None,
+    };
+    if let (Some(t), Some(l)) = (&args.targets, lab.as_mut()) {
+        l.targets = parse_targets(t)?;
     }
     let cfg = LockstepConfig {
         spin: Duration::from_micros(args.spin_us),
         max_pause: args.max_pause_s.map(Duration::from_secs_f64),
         ..LockstepConfig::default()
     };
-    let mut link = SimEnd::new(&args.run, &args.node_name, cfg)?;
+    let link = SimEnd::new(&args.run, &args.node_name, cfg)?;
     let state_node = dem_bus::ports::node(&format!("{}_state", args.node_name))?;
     let cell_pub = dem_bus::ports::pubsub::<dem_msgs::CellState>(
         &state_node,
@@ -105,8 +218,29 @@ fn main() -> Result<()> {
     .publisher_builder()
     .create()
     .context("creating the cell_state publisher")?;
-    let mut net = dem_bus::state::NetworkDiagnostics::measure(&mut lab)?;
-    link.set_handover(lab.servo.name(), lab.servo.state());
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("installing the signal handler")?;
+    let mut stage = Stage {
+        link,
+        cell_pub,
+        net: NetworkDiagnostics::default(),
+        diagnostics_every: args.diagnostics_every,
+        stop,
+    };
+    if let Some(l) = lab.as_mut() {
+        stage.adopt(l)?;
+    }
+    match (args.serve, lab, args.periods) {
+        (true, lab, _) => serve(&args, &state_node, &mut stage, lab),
+        (false, Some(lab), Some(periods)) => one_stage(&args, &mut stage, lab, periods),
+        _ => bail!("--checkpoint and --periods are required (unless --serve)"),
+    }
+}
+
+/// The one-stage mode: run `periods`, write the checkpoint and the trajectory, print a summary.
+fn one_stage(args: &Args, stage: &mut Stage, mut lab: Lab, periods: u64) -> Result<()> {
     let mut traj = match &args.trajectory {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
@@ -116,48 +250,8 @@ fn main() -> Result<()> {
     if let Some(w) = traj.as_mut() {
         writeln!(w, "step,stress_bits,strain_rate_bits")?;
     }
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let flag = stop.clone();
-    ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed))
-        .context("installing the signal handler")?;
     let start = std::time::Instant::now();
-    let mut done = 0u64;
-    for _ in 0..args.periods {
-        if stop.load(std::sync::atomic::Ordering::Relaxed) {
-            eprintln!(
-                "dem-sim: stopped by signal at step {} after {done} periods",
-                lab.sim.step
-            );
-            break;
-        }
-        let mut rate = [0.0; 3];
-        let step = lab.sim.step;
-        let stress = lab.control_step_with(|targets, obs| {
-            rate = link
-                .exchange(targets, obs)
-                .map_err(|e| dem_sim::SimError::invalid("lock step", step, e.to_string()))?;
-            Ok(rate)
-        })?;
-        if let Some(w) = traj.as_mut() {
-            writeln!(w, "{step},{},{}", hex3(stress), hex3(rate))?;
-        }
-        done += 1;
-        if args.diagnostics_every > 0 && done.is_multiple_of(args.diagnostics_every) {
-            net = dem_bus::state::NetworkDiagnostics::measure(&mut lab)?;
-        }
-        // the stress of the new boundary is computed (and cached) by the next control step
-        // anyway; publishing the state of the boundary just reached costs one message
-        let boundary_stress = lab.stress()?;
-        match dem_bus::state::cell_state(&lab, boundary_stress, &net) {
-            Ok(msg) => {
-                cell_pub.send_copy(msg).context("publishing cell_state")?;
-            }
-            Err(e) => eprintln!(
-                "dem-sim: cell_state not published at step {}: {e}",
-                lab.sim.step
-            ),
-        }
-    }
+    let end = stage.run(&mut lab, periods, traj.as_mut(), None)?;
     if let Some(mut w) = traj {
         w.flush()?;
     }
@@ -167,13 +261,162 @@ fn main() -> Result<()> {
     let summary = serde_json::json!({
         "run": args.run,
         "steps": lab.sim.step,
-        "periods": done,
-        "interrupted": done < args.periods,
+        "periods": end.done,
+        "interrupted": end.done < periods,
         "seconds": start.elapsed().as_secs_f64(),
         "digest": checkpoint::digest(&lab.sim),
-        "events": link.log.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>(),
-        "last_law": link.last_law().map(|(l, _)| l.clone()),
+        "events": stage.link.log.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>(),
+        "last_law": stage.link.last_law().map(|(l, _)| l.clone()),
     });
     println!("{summary}");
     Ok(())
+}
+
+/// Outcome of one job: status and detail, and whether the node should stop.
+struct Outcome {
+    status: JobStatus,
+    detail: String,
+    exit: bool,
+}
+
+fn ok(detail: serde_json::Value) -> Outcome {
+    Outcome {
+        status: JobStatus::Ok,
+        detail: detail.to_string(),
+        exit: false,
+    }
+}
+
+fn rejected(detail: String) -> Outcome {
+    Outcome {
+        status: JobStatus::Rejected,
+        detail,
+        exit: false,
+    }
+}
+
+/// Runs one job on the lab (if any).
+fn run_job(stage: &mut Stage, lab: &mut Option<Lab>, job: Job) -> Result<Outcome> {
+    match job {
+        Job::LoadCheckpoint { path } => {
+            let mut new: Lab = checkpoint::load(&path, LAB_CHECKPOINT)?;
+            stage.adopt(&mut new)?;
+            let detail = serde_json::json!({
+                "path": path,
+                "step": new.sim.step,
+                "digest": checkpoint::digest(&new.sim),
+                "control_period": new.control_period,
+            });
+            *lab = Some(new);
+            Ok(ok(detail))
+        }
+        Job::SetFriction { mu } => {
+            let Some(l) = lab.as_mut() else {
+                return Ok(rejected(
+                    "set_friction: no lab loaded (send a load_checkpoint job first)".to_string(),
+                ));
+            };
+            l.sim.law.set_friction(mu)?;
+            Ok(ok(serde_json::json!({ "mu": mu, "step": l.sim.step })))
+        }
+        Job::RunStage {
+            targets,
+            periods,
+            stop_stress_ratio,
+        } => {
+            let Some(l) = lab.as_mut() else {
+                return Ok(rejected(
+                    "run_stage: no lab loaded (send a load_checkpoint job first)".to_string(),
+                ));
+            };
+            l.targets = dem_bus::jobs::targets(&targets);
+            let start = std::time::Instant::now();
+            let end = stage.run(l, periods, None, stop_stress_ratio)?;
+            let stress = l.stress()?;
+            Ok(Outcome {
+                status: JobStatus::Ok,
+                detail: serde_json::json!({
+                    "step": l.sim.step,
+                    "digest": checkpoint::digest(&l.sim),
+                    "periods": end.done,
+                    "interrupted": end.interrupted,
+                    "stop_stress_ratio_reached": end.ratio_reached,
+                    "stress": stress,
+                    "seconds": start.elapsed().as_secs_f64(),
+                })
+                .to_string(),
+                exit: end.interrupted,
+            })
+        }
+        Job::WriteCheckpoint { path } => {
+            let Some(l) = lab.as_ref() else {
+                return Ok(rejected(
+                    "write_checkpoint: no lab loaded (send a load_checkpoint job first)"
+                        .to_string(),
+                ));
+            };
+            checkpoint::save(&path, l, LAB_CHECKPOINT)?;
+            Ok(ok(serde_json::json!({
+                "path": path,
+                "step": l.sim.step,
+                "digest": checkpoint::digest(&l.sim),
+            })))
+        }
+        Job::Shutdown => Ok(Outcome {
+            status: JobStatus::Ok,
+            detail: serde_json::json!({ "shutdown": true }).to_string(),
+            exit: true,
+        }),
+    }
+}
+
+/// The serve mode: answer jobs on `/dem/<run>/jobs` until `shutdown` or a signal.
+fn serve(args: &Args, node: &Node<Svc>, stage: &mut Stage, mut lab: Option<Lab>) -> Result<()> {
+    let server = dem_bus::jobs::service(node, &args.run)?
+        .server_builder()
+        .create()
+        .context("creating the job server")?;
+    eprintln!("dem-sim: serving jobs on /dem/{}/jobs", args.run);
+    loop {
+        if stage.stop.load(Ordering::Relaxed) {
+            eprintln!("dem-sim: stopped by signal");
+            return Ok(());
+        }
+        let active = match server.receive() {
+            Ok(Some(a)) => a,
+            Ok(None) => {
+                std::thread::sleep(Duration::from_millis(5));
+                continue;
+            }
+            Err(e) => {
+                eprintln!("dem-sim: receiving a job: {e}");
+                std::thread::sleep(Duration::from_millis(50));
+                continue;
+            }
+        };
+        let request = *active.payload();
+        let outcome = match Job::from_request(&request) {
+            Err(e) => rejected(e.to_string()),
+            Ok(job) => match run_job(stage, &mut lab, job) {
+                Ok(o) => o,
+                Err(e) => Outcome {
+                    status: JobStatus::Failed,
+                    detail: format!("{e:#}"),
+                    exit: false,
+                },
+            },
+        };
+        let header = match lab.as_ref() {
+            Some(l) => Header::now(l.sim.step, l.sim.time),
+            None => Header::now(0, 0.0),
+        };
+        let result = dem_bus::jobs::result(request.job_id, header, outcome.status, &outcome.detail);
+        if let Err(e) = active.send_copy(result) {
+            eprintln!("dem-sim: answering job {}: {e}", request.job_id);
+        }
+        drop(active);
+        if outcome.exit {
+            return Ok(());
+        }
+    }
 }

@@ -1,0 +1,243 @@
+//! Jobs of a serving `dem-sim` (`--serve`): the JSON documents carried in the `spec` of a
+//! [`JobRequest`] on the request-response service `/dem/<run>/jobs`, answered by a
+//! [`JobResult`]. Shared by the sim node and any orchestrator.
+//!
+//! ```json
+//! {"job":"load_checkpoint","path":"lab.json"}
+//! {"job":"set_friction","mu":0.3}
+//! {"job":"run_stage","targets":[["stress",1.0],["rate",1e-4],["stress",0.0]],"periods":200,
+//!  "stop_stress_ratio":0.5}
+//! {"job":"write_checkpoint","path":"out.json"}
+//! {"job":"shutdown"}
+//! ```
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use dem_msgs::{Header, JobKind, JobRequest, JobResult, JobStatus};
+use dem_servo::{ComponentMode, Targets};
+use serde::{Deserialize, Serialize};
+
+/// Name of the job service topic: `/dem/<run>/jobs`.
+pub const JOBS: &str = "jobs";
+
+/// Mode of one target component in a `run_stage` job.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetMode {
+    /// Prescribed stress (force/length).
+    Stress,
+    /// Prescribed strain rate (1/time, compression positive).
+    Rate,
+}
+
+/// A job for a serving sim node.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "job", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Job {
+    /// Load a lab checkpoint, replacing the current lab.
+    LoadCheckpoint {
+        /// Checkpoint file.
+        path: PathBuf,
+    },
+    /// Set the friction coefficient of the contacts.
+    SetFriction {
+        /// Friction coefficient, finite and >= 0.
+        mu: f64,
+    },
+    /// Run a loading stage in lock step with the servo.
+    RunStage {
+        /// Targets for components 11, 22, 12.
+        targets: [(TargetMode, f64); 3],
+        /// Control periods to run.
+        periods: u64,
+        /// Stop early once `s22 >= ratio * s11`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        stop_stress_ratio: Option<f64>,
+    },
+    /// Write the current lab as a checkpoint (atomically).
+    WriteCheckpoint {
+        /// Checkpoint file.
+        path: PathBuf,
+    },
+    /// Answer, then stop the node.
+    Shutdown,
+}
+
+/// Why a job spec was refused: the field at fault and the reason.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpecError {
+    /// The field (or `spec` / `kind` for the whole document).
+    pub field: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl std::fmt::Display for SpecError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "field `{}`: {}", self.field, self.reason)
+    }
+}
+
+impl std::error::Error for SpecError {}
+
+fn spec_err(field: &str, reason: impl Into<String>) -> SpecError {
+    SpecError {
+        field: field.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// The field a serde error message names (`unknown field `x``, `missing field `x``), if any.
+fn field_of(message: &str) -> Option<String> {
+    for prefix in ["unknown field `", "missing field `", "unknown variant `"] {
+        if let Some(rest) = message.split(prefix).nth(1) {
+            let name = rest.split('`').next().unwrap_or_default();
+            return Some(if prefix == "unknown variant `" {
+                "job".to_string()
+            } else {
+                name.to_string()
+            });
+        }
+    }
+    None
+}
+
+impl Job {
+    /// The [`JobKind`] code of the job.
+    pub fn kind(&self) -> JobKind {
+        match self {
+            Job::LoadCheckpoint { .. } => JobKind::LoadCheckpoint,
+            Job::SetFriction { .. } => JobKind::SetFriction,
+            Job::RunStage { .. } => JobKind::RunStage,
+            Job::WriteCheckpoint { .. } => JobKind::WriteCheckpoint,
+            Job::Shutdown => JobKind::Shutdown,
+        }
+    }
+
+    /// Parses and validates a spec document.
+    pub fn parse(spec: &str) -> Result<Job, SpecError> {
+        let job: Job = serde_json::from_str(spec).map_err(|e| {
+            let text = e.to_string();
+            let field = field_of(&text).unwrap_or_else(|| "spec".to_string());
+            spec_err(&field, text)
+        })?;
+        job.validate()?;
+        Ok(job)
+    }
+
+    /// Parses the spec of `request`, checking its `kind` agrees with the document.
+    pub fn from_request(request: &JobRequest) -> Result<Job, SpecError> {
+        let kind = request
+            .kind()
+            .map_err(|e| spec_err("kind", e.to_string()))?;
+        let spec = request
+            .spec()
+            .map_err(|e| spec_err("spec", e.to_string()))?;
+        let job = Job::parse(spec)?;
+        if job.kind() != kind {
+            return Err(spec_err(
+                "kind",
+                format!("request kind {kind} but the spec is a {} job", job.kind()),
+            ));
+        }
+        Ok(job)
+    }
+
+    /// Checks the values: `mu` finite and >= 0, targets finite, `periods` >= 1,
+    /// `stop_stress_ratio` finite and > 0, paths not empty.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        match self {
+            Job::LoadCheckpoint { path } | Job::WriteCheckpoint { path } => {
+                if path.as_os_str().is_empty() {
+                    return Err(spec_err("path", "must not be empty"));
+                }
+            }
+            Job::SetFriction { mu } => {
+                if !mu.is_finite() || *mu < 0.0 {
+                    return Err(spec_err("mu", format!("{mu}: must be finite and >= 0")));
+                }
+            }
+            Job::RunStage {
+                targets,
+                periods,
+                stop_stress_ratio,
+            } => {
+                for (k, (_, v)) in targets.iter().enumerate() {
+                    if !v.is_finite() {
+                        return Err(spec_err(
+                            &format!("targets[{k}]"),
+                            format!("{v}: must be finite"),
+                        ));
+                    }
+                }
+                if *periods == 0 {
+                    return Err(spec_err("periods", "must be >= 1"));
+                }
+                if let Some(r) = stop_stress_ratio
+                    && (!r.is_finite() || *r <= 0.0)
+                {
+                    return Err(spec_err(
+                        "stop_stress_ratio",
+                        format!("{r}: must be finite and > 0"),
+                    ));
+                }
+            }
+            Job::Shutdown => {}
+        }
+        Ok(())
+    }
+
+    /// The spec document of the job.
+    pub fn to_spec(&self) -> Result<String> {
+        serde_json::to_string(self).context("serialising a job spec")
+    }
+
+    /// A request carrying this job.
+    pub fn request(&self, job_id: u64) -> Result<JobRequest> {
+        JobRequest::new(job_id, self.kind(), &self.to_spec()?).context("building a job request")
+    }
+}
+
+/// The servo targets of a `run_stage` job.
+pub fn targets(spec: &[(TargetMode, f64); 3]) -> Targets {
+    let mut t = Targets::default();
+    for (k, (mode, v)) in spec.iter().enumerate() {
+        t.modes[k] = match mode {
+            TargetMode::Stress => ComponentMode::Stress(*v),
+            TargetMode::Rate => ComponentMode::StrainRate(*v),
+        };
+    }
+    t
+}
+
+/// A result; the detail is cut to the capacity if too long (NULs are replaced).
+pub fn result(job_id: u64, header: Header, status: JobStatus, detail: &str) -> JobResult {
+    let clean = detail.replace('\0', " ");
+    let mut r = JobResult {
+        job_id,
+        header,
+        status: status.code(),
+        ..JobResult::default()
+    };
+    r.set_detail_truncated(&clean);
+    r
+}
+
+/// The job service factory of a run.
+pub type JobService = iceoryx2::service::port_factory::request_response::PortFactory<
+    crate::ports::Svc,
+    JobRequest,
+    (),
+    JobResult,
+    (),
+>;
+
+/// Opens (or creates) the request-response service `/dem/<run>/jobs` (both ends call this).
+pub fn service(node: &iceoryx2::prelude::Node<crate::ports::Svc>, run: &str) -> Result<JobService> {
+    let name = dem_msgs::service_name(run, JOBS)?;
+    node.service_builder(&name)
+        .request_response::<JobRequest, JobResult>()
+        .open_or_create()
+        .with_context(|| format!("opening job service {name}"))
+}
