@@ -21,11 +21,11 @@ use dem_bus::lockstep::{LockstepConfig, SimEnd};
 use dem_bus::ports::Svc;
 use dem_bus::state::NetworkDiagnostics;
 use dem_msgs::{Header, JobStatus};
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::prelude::Node;
 use dem_servo::{ComponentMode, Targets};
 use dem_sim::checkpoint;
 use dem_sim::programme::{LAB_CHECKPOINT, Lab};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::Node;
 
 #[derive(Parser)]
 #[command(about = "Simulator node (lock step with dem-servo over iceoryx2)")]
