@@ -15,7 +15,7 @@ use std::time::Instant;
 use criterion::{Criterion, criterion_group, criterion_main};
 use dem_sim::forces::{Body, ForceInputs, contact_forces};
 use dem_sim::lammps::{self, MassConvention};
-use dem_sim::{ContactLaw, DampingModel, Engine, Mat2, SimState, Vec2};
+use dem_sim::{Engine, Mat2, SimState, Vec2};
 
 fn data_path() -> PathBuf {
     match std::env::var_os("DEM_BENCH_DATA") {
@@ -37,18 +37,8 @@ fn load() -> Option<SimState> {
         );
         return None;
     }
-    let built = lammps::read(&path, MassConvention::LammpsFile).and_then(|p| {
-        let d = p.particles.mean_diameter();
-        let law = ContactLaw {
-            kn: 1e4,
-            kt: 1e4,
-            mu: 0.3,
-            zeta: 0.9,
-            typical_mass: std::f64::consts::PI * d * d / 4.0,
-            damping: DampingModel::Global,
-        };
-        SimState::new(p.particles, p.cell, law, 5e-4, 0.1)
-    });
+    let built =
+        lammps::read(&path, MassConvention::LammpsFile).and_then(|p| p.benchmark_state(5e-4));
     match built {
         Ok(state) => Some(state),
         Err(e) => {

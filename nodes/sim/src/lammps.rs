@@ -274,3 +274,21 @@ pub fn parse(text: &str, path: &Path, masses: MassConvention) -> SimResult<Lammp
         origin,
     })
 }
+
+impl LammpsPacking {
+    /// The state the speed benchmarks run on this packing: the contact law of the shared
+    /// LAMMPS reference runs (`K_N = K_T = 1e4`, `mu = 0.3`, `zeta = 0.9` with the global
+    /// dashpot of a disk of the mean diameter at areal density 1), time step `dt`, skin 0.1.
+    pub fn benchmark_state(self, dt: f64) -> SimResult<crate::engine::SimState> {
+        let d = self.particles.mean_diameter();
+        let law = crate::params::ContactLaw {
+            kn: 1e4,
+            kt: 1e4,
+            mu: 0.3,
+            zeta: 0.9,
+            typical_mass: std::f64::consts::PI * d * d / 4.0,
+            damping: crate::params::DampingModel::Global,
+        };
+        crate::engine::SimState::new(self.particles, self.cell, law, dt, 0.1)
+    }
+}

@@ -13,7 +13,6 @@ use dem_bus::lockstep::{LockstepConfig, SimEnd};
 use dem_servo::{ServoLaw, Targets};
 use dem_sim::lammps::{self, MassConvention};
 use dem_sim::programme::{Lab, Scale};
-use dem_sim::{ContactLaw, DampingModel, SimState};
 
 #[derive(Parser)]
 #[command(about = "Lock-step overhead: servo in-process vs in another process")]
@@ -38,15 +37,7 @@ struct Args {
 fn lab(args: &Args) -> Result<Lab> {
     let pk = lammps::read(&args.data, MassConvention::LammpsFile)?;
     let d = pk.particles.mean_diameter();
-    let law = ContactLaw {
-        kn: 1e4,
-        kt: 1e4,
-        mu: 0.3,
-        zeta: 0.9,
-        typical_mass: std::f64::consts::PI * d * d / 4.0,
-        damping: DampingModel::Global,
-    };
-    let sim = SimState::new(pk.particles, pk.cell, law, args.dt, 0.1)?;
+    let sim = pk.benchmark_state(args.dt)?;
     let scale = Scale {
         pressure: 1.0,
         diameter: d,
