@@ -130,6 +130,8 @@ pub struct Engine {
     bodies: Vec<Body>,
     /// Reciprocal mass and moment of inertia of every disk.
     reciprocals: Vec<[f64; 2]>,
+    /// Largest radius (for the skin test).
+    r_max: f64,
     /// Identity of the per-disk constants the caches were built from (addresses and length
     /// of the radius, mass and inertia arrays): a different state rebuilds them.
     cache_key: [usize; 4],
@@ -159,6 +161,7 @@ impl Engine {
             p.len(),
         ];
         if key != self.cache_key {
+            self.r_max = p.max_radius();
             self.reciprocals = p
                 .mass
                 .iter()
@@ -342,7 +345,7 @@ impl Engine {
             ))
         })?;
         let l = *l;
-        let r_max = state.particles.max_radius();
+        let r_max = self.r_max;
         let (max_disp2, nan_at) = {
             let Particles {
                 s,
