@@ -8,6 +8,7 @@
 //! {"job":"run_stage","targets":[["stress",1.0],["rate",1e-4],["stress",0.0]],"periods":200,
 //!  "stop_stress_ratio":0.5}
 //! {"job":"write_checkpoint","path":"out.json"}
+//! {"job":"publish_snapshot"}
 //! {"job":"shutdown"}
 //! ```
 
@@ -60,6 +61,9 @@ pub enum Job {
         /// Checkpoint file.
         path: PathBuf,
     },
+    /// Publish the current particle and contact-network snapshots on `/dem/<run>/particles`
+    /// and `/dem/<run>/contacts` ([`crate::snapshot`]).
+    PublishSnapshot,
     /// Answer, then stop the node.
     Shutdown,
 }
@@ -111,6 +115,7 @@ impl Job {
             Job::SetFriction { .. } => JobKind::SetFriction,
             Job::RunStage { .. } => JobKind::RunStage,
             Job::WriteCheckpoint { .. } => JobKind::WriteCheckpoint,
+            Job::PublishSnapshot => JobKind::PublishSnapshot,
             Job::Shutdown => JobKind::Shutdown,
         }
     }
@@ -183,7 +188,7 @@ impl Job {
                     ));
                 }
             }
-            Job::Shutdown => {}
+            Job::PublishSnapshot | Job::Shutdown => {}
         }
         Ok(())
     }

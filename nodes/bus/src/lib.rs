@@ -14,6 +14,7 @@ pub mod convert;
 pub mod jobs;
 pub mod lockstep;
 pub mod ports;
+pub mod snapshot;
 pub mod state;
 
 pub use lockstep::{LockstepConfig, ServoEnd, SimEnd};

@@ -1,15 +1,17 @@
 //! `dem-sim --serve` as a job server, in lock step with a `dem-servo` process: load a
-//! checkpoint, run a stage, write a checkpoint, refuse a malformed spec, shut down.
+//! checkpoint, run a stage, write a checkpoint, publish a snapshot, refuse a malformed spec,
+//! shut down.
 
 use std::path::PathBuf;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use dem_bus::jobs::{self, Job, TargetMode};
-use dem_msgs::{JobKind, JobRequest, JobResult, JobStatus};
+use dem_msgs::{ContactRecord, JobKind, JobRequest, JobResult, JobStatus, ParticleRecord};
 use dem_sim::checkpoint;
 use dem_sim::programme::{LAB_CHECKPOINT, Lab};
 use iceoryx2::port::client::Client;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::PortFactory;
 
 /// Kills the children still running when dropped (on a failed assertion).
@@ -40,6 +42,21 @@ fn ask(client: &JobClient, request: JobRequest, timeout: Duration) -> JobResult 
             "no answer to job {} within {timeout:?}",
             request.job_id
         );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Waits for one snapshot on `sub`: its header and records.
+fn receive_slice<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    sub: &Subscriber<dem_bus::ports::Svc, [T], dem_msgs::SnapshotHeader>,
+    timeout: Duration,
+) -> (dem_msgs::SnapshotHeader, Vec<T>) {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(s) = sub.receive().expect("receiving a snapshot") {
+            return (*s.user_header(), s.payload().to_vec());
+        }
+        assert!(Instant::now() < deadline, "no snapshot within {timeout:?}");
         std::thread::sleep(Duration::from_millis(5));
     }
 }
@@ -141,6 +158,66 @@ fn serve_load_run_write_reject_shutdown() {
     assert_eq!(lab1.sim.step, lab0.sim.step + 200 * lab0.control_period);
     assert_eq!(detail["step"], lab1.sim.step);
     let _ = std::fs::remove_file(&out);
+
+    // publish_snapshot: the state just checkpointed, on both slice services
+    let psub =
+        dem_bus::snapshot::slice_pubsub::<ParticleRecord>(&node, &run, dem_msgs::topics::PARTICLES)
+            .expect("particles service")
+            .subscriber_builder()
+            .create()
+            .expect("particles subscriber");
+    let csub =
+        dem_bus::snapshot::slice_pubsub::<ContactRecord>(&node, &run, dem_msgs::topics::CONTACTS)
+            .expect("contacts service")
+            .subscriber_builder()
+            .create()
+            .expect("contacts subscriber");
+    let r = ask_job(&client, 11, &Job::PublishSnapshot, t);
+    assert_eq!(r.status(), Ok(JobStatus::Ok), "{:?}", r.detail());
+    let snap: serde_json::Value =
+        serde_json::from_str(r.detail().expect("detail")).expect("json detail");
+    let (ph, particles) = receive_slice(&psub, t);
+    let (ch, contacts) = receive_slice(&csub, t);
+    ph.validate_particles(&particles).expect("valid particles");
+    ch.validate_contacts(&contacts).expect("valid contacts");
+    assert_eq!(particles.len(), 400);
+    assert_eq!(particles.len(), lab1.sim.particles.s.len());
+    let expected = lab1
+        .sim
+        .neighbors
+        .fnorm
+        .iter()
+        .filter(|f| **f > 0.0)
+        .count();
+    assert!(expected > 0);
+    assert_eq!(contacts.len(), expected);
+    assert_eq!(snap["particles"], 400);
+    assert_eq!(snap["contacts"], expected);
+    assert_eq!(snap["step"], lab1.sim.step);
+    assert_eq!(ph.header.step, lab1.sim.step);
+    assert_eq!(
+        ph.cell_matrix,
+        dem_bus::snapshot::cell_matrix(&lab1.sim.cell.h)
+    );
+    let area = lab1.sim.cell.area();
+    let got = dem_bus::snapshot::contact_stress(&contacts, area);
+    let reference =
+        dem_sim::stress::stress_tensor(&lab1.sim, dem_sim::stress::StressKind::LoveWeber)
+            - dem_sim::stress::kinetic_sum(&lab1.sim) / area;
+    let want = [
+        reference[(0, 0)],
+        reference[(0, 1)],
+        reference[(1, 0)],
+        reference[(1, 1)],
+    ];
+    let scale = want.iter().map(|v| v.abs()).fold(0.0, f64::max);
+    assert!(scale > 0.0);
+    for (g, w) in got.iter().zip(want) {
+        assert!(
+            (g - w).abs() <= 1e-9 * scale,
+            "contact stress {got:?} vs {want:?}"
+        );
+    }
 
     // malformed: an unknown field, a missing field, an invalid value
     for (id, spec, field) in [

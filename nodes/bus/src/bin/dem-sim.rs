@@ -108,6 +108,8 @@ struct Stage {
     net: NetworkDiagnostics,
     diagnostics_every: u64,
     stop: Arc<AtomicBool>,
+    /// The snapshot publishers, created by the first `publish_snapshot` job.
+    snapshots: Option<dem_bus::snapshot::SnapshotPublishers>,
 }
 
 /// How a run of periods ended.
@@ -228,6 +230,7 @@ fn main() -> Result<()> {
         net: NetworkDiagnostics::default(),
         diagnostics_every: args.diagnostics_every,
         stop,
+        snapshots: None,
     };
     if let Some(l) = lab.as_mut() {
         stage.adopt(l)?;
@@ -295,8 +298,35 @@ fn rejected(detail: String) -> Outcome {
     }
 }
 
+/// Publishes the particle and contact snapshots of `lab` (creating the publishers on first use).
+fn publish_snapshot(stage: &mut Stage, node: &Node<Svc>, run: &str, lab: &Lab) -> Result<Outcome> {
+    let publishers = match stage.snapshots.take() {
+        Some(p) => p,
+        None => dem_bus::snapshot::SnapshotPublishers::new(
+            node,
+            run,
+            lab.sim.particles.s.len(),
+            lab.sim.neighbors.contacts(),
+        )?,
+    };
+    let sent = publishers.publish(&lab.sim);
+    stage.snapshots = Some(publishers);
+    let sent = sent?;
+    Ok(ok(serde_json::json!({
+        "particles": sent.particles,
+        "contacts": sent.contacts,
+        "step": lab.sim.step,
+    })))
+}
+
 /// Runs one job on the lab (if any).
-fn run_job(stage: &mut Stage, lab: &mut Option<Lab>, job: Job) -> Result<Outcome> {
+fn run_job(
+    stage: &mut Stage,
+    node: &Node<Svc>,
+    run: &str,
+    lab: &mut Option<Lab>,
+    job: Job,
+) -> Result<Outcome> {
     match job {
         Job::LoadCheckpoint { path } => {
             let mut new: Lab = checkpoint::load(&path, LAB_CHECKPOINT)?;
@@ -362,6 +392,15 @@ fn run_job(stage: &mut Stage, lab: &mut Option<Lab>, job: Job) -> Result<Outcome
                 "digest": checkpoint::digest(&l.sim),
             })))
         }
+        Job::PublishSnapshot => {
+            let Some(l) = lab.as_ref() else {
+                return Ok(rejected(
+                    "publish_snapshot: no lab loaded (send a load_checkpoint job first)"
+                        .to_string(),
+                ));
+            };
+            publish_snapshot(stage, node, run, l)
+        }
         Job::Shutdown => Ok(Outcome {
             status: JobStatus::Ok,
             detail: serde_json::json!({ "shutdown": true }).to_string(),
@@ -397,7 +436,7 @@ fn serve(args: &Args, node: &Node<Svc>, stage: &mut Stage, mut lab: Option<Lab>)
         let request = *active.payload();
         let outcome = match Job::from_request(&request) {
             Err(e) => rejected(e.to_string()),
-            Ok(job) => match run_job(stage, &mut lab, job) {
+            Ok(job) => match run_job(stage, node, &args.run, &mut lab, job) {
                 Ok(o) => o,
                 Err(e) => Outcome {
                     status: JobStatus::Failed,
