@@ -146,11 +146,29 @@ fn serve_load_run_write_reject_shutdown() {
     );
     assert_eq!(r.status(), Ok(JobStatus::Ok), "{:?}", r.detail());
 
+    let progress = dem_bus::ports::pubsub::<dem_msgs::JobProgress>(
+        &node,
+        &run,
+        dem_msgs::topics::JOB_PROGRESS,
+    )
+    .expect("job_progress service")
+    .subscriber_builder()
+    .create()
+    .expect("job_progress subscriber");
     let r = ask_job(&client, 3, &stage, t);
     assert_eq!(r.status(), Ok(JobStatus::Ok), "{:?}", r.detail());
     let detail: serde_json::Value =
         serde_json::from_str(r.detail().expect("detail")).expect("json detail");
     assert_eq!(detail["periods"], 200);
+    // the stage reported its progress (the subscriber keeps the last few reports)
+    let mut last = None;
+    while let Some(sample) = progress.receive().expect("receive progress") {
+        last = Some(*sample);
+    }
+    let last = last.expect("progress reports of job 3");
+    assert_eq!(last.job_id, 3);
+    assert_eq!(last.fraction, 1.0);
+    assert_eq!(last.steps_done, 200 * lab0.control_period);
 
     let r = ask_job(&client, 4, &Job::WriteCheckpoint { path: out.clone() }, t);
     assert_eq!(r.status(), Ok(JobStatus::Ok), "{:?}", r.detail());

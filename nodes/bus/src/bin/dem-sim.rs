@@ -110,6 +110,10 @@ struct Stage {
     stop: Arc<AtomicBool>,
     /// The snapshot publishers, created by the first `publish_snapshot` job.
     snapshots: Option<dem_bus::snapshot::SnapshotPublishers>,
+    /// Progress of the job being served (`JobProgress` on `job_progress`).
+    progress_pub: Publisher<Svc, dem_msgs::JobProgress, ()>,
+    /// The job being served, if any: its stage reports progress.
+    current_job: Option<u64>,
 }
 
 /// How a run of periods ended.
@@ -132,6 +136,8 @@ impl Stage {
         let mut done = 0u64;
         let mut interrupted = false;
         let mut ratio_reached = false;
+        // about a hundred progress reports per stage
+        let report_every = (periods / 100).max(1);
         for _ in 0..periods {
             if self.stop.load(Ordering::Relaxed) {
                 eprintln!(
@@ -171,6 +177,11 @@ impl Stage {
                     lab.sim.step
                 ),
             }
+            if let Some(job) = self.current_job
+                && (done.is_multiple_of(report_every) || done == periods)
+            {
+                self.report(job, lab, done, periods);
+            }
             if let Some(r) = stop_stress_ratio
                 && boundary_stress[1] >= r * boundary_stress[0]
             {
@@ -183,6 +194,21 @@ impl Stage {
             interrupted,
             ratio_reached,
         })
+    }
+
+    /// Publishes the progress of `job` (best effort: monitoring must not stop the run).
+    fn report(&self, job: u64, lab: &Lab, done: u64, periods: u64) {
+        let mut p = dem_msgs::JobProgress {
+            job_id: job,
+            header: dem_msgs::Header::now(lab.sim.step, lab.sim.time),
+            fraction: done as f64 / periods.max(1) as f64,
+            steps_done: done * lab.control_period,
+            ..Default::default()
+        };
+        let _ = p.set_message(&format!("run_stage: {done} of {periods} control periods"));
+        if p.validate().is_ok() {
+            let _ = self.progress_pub.send_copy(p);
+        }
     }
 
     /// Makes `lab` the lab of the stage: hands its servo state over and measures its network.
@@ -224,7 +250,17 @@ fn main() -> Result<()> {
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
         .context("installing the signal handler")?;
+    let progress_pub = dem_bus::ports::pubsub::<dem_msgs::JobProgress>(
+        &state_node,
+        &args.run,
+        dem_msgs::topics::JOB_PROGRESS,
+    )?
+    .publisher_builder()
+    .create()
+    .context("creating the job_progress publisher")?;
     let mut stage = Stage {
+        progress_pub,
+        current_job: None,
         link,
         cell_pub,
         net: NetworkDiagnostics::default(),
@@ -436,14 +472,19 @@ fn serve(args: &Args, node: &Node<Svc>, stage: &mut Stage, mut lab: Option<Lab>)
         let request = *active.payload();
         let outcome = match Job::from_request(&request) {
             Err(e) => rejected(e.to_string()),
-            Ok(job) => match run_job(stage, node, &args.run, &mut lab, job) {
-                Ok(o) => o,
-                Err(e) => Outcome {
-                    status: JobStatus::Failed,
-                    detail: format!("{e:#}"),
-                    exit: false,
-                },
-            },
+            Ok(job) => {
+                stage.current_job = Some(request.job_id);
+                let result = run_job(stage, node, &args.run, &mut lab, job);
+                stage.current_job = None;
+                match result {
+                    Ok(o) => o,
+                    Err(e) => Outcome {
+                        status: JobStatus::Failed,
+                        detail: format!("{e:#}"),
+                        exit: false,
+                    },
+                }
+            }
         };
         let header = match lab.as_ref() {
             Some(l) => Header::now(l.sim.step, l.sim.time),
