@@ -42,6 +42,35 @@ where
         })
 }
 
+/// Opens (or creates) the slice service `/dem/<run>/<topic>` of `[T]` with a
+/// [`dem_msgs::SnapshotHeader`] user header, with the quality of service of [`pubsub`].
+pub fn slice_pubsub<T>(
+    node: &Node<Svc>,
+    run: &str,
+    topic: &str,
+) -> Result<PubSubFactory<Svc, [T], dem_msgs::SnapshotHeader>>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let name = dem_msgs::service_name(run, topic)?;
+    node.service_builder(&name)
+        .publish_subscribe::<[T]>()
+        .user_header::<dem_msgs::SnapshotHeader>()
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .subscriber_max_buffer_size(BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .with_context(|| {
+            format!(
+                "opening slice service {name} (payload [{}])",
+                std::any::type_name::<T>()
+            )
+        })
+}
+
 /// Opens (or creates) the event service `/dem/<run>/<topic>` (wake-ups of the lock step).
 pub fn event(node: &Node<Svc>, run: &str, topic: &str) -> Result<EventFactory<Svc>> {
     let name = dem_msgs::service_name(run, topic)?;

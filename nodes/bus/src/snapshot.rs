@@ -11,41 +11,14 @@ use dem_sim::cell::{Mat2, Vec2};
 use dem_sim::engine::SimState;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use crate::ports::{BUFFER, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, Svc};
+use crate::ports::Svc;
 
 /// Relative tolerance of the Coulomb bound when classifying a contact as sliding.
 pub const SLIDING_TOLERANCE: f64 = 1e-12;
 
-/// Opens (or creates) the slice service `/dem/<run>/<topic>` of `[T]` with a
-/// [`SnapshotHeader`] user header, with the quality of service of [`crate::ports::pubsub`].
-pub fn slice_pubsub<T>(
-    node: &Node<Svc>,
-    run: &str,
-    topic: &str,
-) -> Result<PubSubFactory<Svc, [T], SnapshotHeader>>
-where
-    T: std::fmt::Debug + ZeroCopySend + 'static,
-{
-    let name = dem_msgs::service_name(run, topic)?;
-    node.service_builder(&name)
-        .publish_subscribe::<[T]>()
-        .user_header::<SnapshotHeader>()
-        .max_publishers(MAX_PUBLISHERS)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .max_nodes(MAX_NODES)
-        .subscriber_max_buffer_size(BUFFER)
-        .history_size(0)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .with_context(|| {
-            format!(
-                "opening slice service {name} (payload [{}])",
-                std::any::type_name::<T>()
-            )
-        })
-}
+/// The slice services' opener lives with the other ports (one place owns the QoS).
+pub use crate::ports::slice_pubsub;
 
 /// The cell matrix H, row-major `[H11, H12, H21, H22]`.
 pub fn cell_matrix(h: &Mat2) -> [f64; 4] {
