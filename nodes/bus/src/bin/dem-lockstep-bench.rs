@@ -50,6 +50,19 @@ fn lab(args: &Args) -> Result<Lab> {
     Ok(lab)
 }
 
+/// The servo process of one measurement, killed when dropped: an error in the middle of a
+/// measurement must not leave a (possibly spinning) servo behind.
+struct ServoProcess(std::process::Child);
+
+impl Drop for ServoProcess {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
@@ -83,19 +96,21 @@ fn main() -> Result<()> {
     ] {
         let run = format!("lsbench_{}_{label}", std::process::id());
         let spin_us = spin.as_micros().min(u64::MAX as u128).to_string();
-        let mut child = std::process::Command::new(&servo_bin)
-            .args([
-                "--run",
-                &run,
-                "--modulus",
-                "5000",
-                "--relax-time",
-                "0.2",
-                "--spin-us",
-                &spin_us,
-            ])
-            .spawn()
-            .with_context(|| format!("starting {}", servo_bin.display()))?;
+        let mut child = ServoProcess(
+            std::process::Command::new(&servo_bin)
+                .args([
+                    "--run",
+                    &run,
+                    "--modulus",
+                    "5000",
+                    "--relax-time",
+                    "0.2",
+                    "--spin-us",
+                    &spin_us,
+                ])
+                .spawn()
+                .with_context(|| format!("starting {}", servo_bin.display()))?,
+        );
         let cfg = LockstepConfig {
             spin,
             ..LockstepConfig::default()
@@ -108,7 +123,7 @@ fn main() -> Result<()> {
         while link.servos_attached() == 0 {
             std::thread::sleep(Duration::from_millis(10));
         }
-        let cpu0 = cpu_seconds(child.id()).unwrap_or(f64::NAN);
+        let cpu0 = cpu_seconds(child.0.id()).unwrap_or(f64::NAN);
         let mut latencies = Vec::with_capacity(args.periods as usize);
         let t = Instant::now();
         for _ in 0..args.periods {
@@ -120,11 +135,11 @@ fn main() -> Result<()> {
             })?;
         }
         let wall = t.elapsed().as_secs_f64();
-        let cpu = cpu_seconds(child.id()).unwrap_or(f64::NAN) - cpu0;
+        let cpu = cpu_seconds(child.0.id()).unwrap_or(f64::NAN) - cpu0;
         let _ = std::process::Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
+            .args(["-TERM", &child.0.id().to_string()])
             .status();
-        let _ = child.wait();
+        let _ = child.0.wait();
         let same = dem_sim::checkpoint::digest(&b.sim) == dem_sim::checkpoint::digest(&a.sim);
         latencies.sort_by(f64::total_cmp);
         let r = serde_json::json!({
