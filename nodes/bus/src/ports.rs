@@ -3,6 +3,7 @@
 
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::Builder as PubSubBuilder;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
@@ -19,20 +20,28 @@ pub const MAX_NODES: usize = 16;
 /// Samples a subscriber can hold before the oldest is overwritten.
 pub const BUFFER: usize = 8;
 
-/// Opens (or creates) the publish-subscribe service `/dem/<run>/<topic>` of payload `T`.
-pub fn pubsub<T>(node: &Node<Svc>, run: &str, topic: &str) -> Result<PubSubFactory<Svc, T, ()>>
+/// The quality of service every publish-subscribe service of a run shares.
+fn with_qos<P, U>(builder: PubSubBuilder<P, U, Svc>) -> PubSubBuilder<P, U, Svc>
 where
-    T: std::fmt::Debug + ZeroCopySend + 'static,
+    P: std::fmt::Debug + IceoryxSend + ?Sized,
+    U: std::fmt::Debug + ZeroCopySend,
 {
-    let name = dem_msgs::service_name(run, topic)?;
-    node.service_builder(&name)
-        .publish_subscribe::<T>()
+    builder
         .max_publishers(MAX_PUBLISHERS)
         .max_subscribers(MAX_SUBSCRIBERS)
         .max_nodes(MAX_NODES)
         .subscriber_max_buffer_size(BUFFER)
         .history_size(0)
         .enable_safe_overflow(true)
+}
+
+/// Opens (or creates) the publish-subscribe service `/dem/<run>/<topic>` of payload `T`.
+pub fn pubsub<T>(node: &Node<Svc>, run: &str, topic: &str) -> Result<PubSubFactory<Svc, T, ()>>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let name = dem_msgs::service_name(run, topic)?;
+    with_qos(node.service_builder(&name).publish_subscribe::<T>())
         .open_or_create()
         .with_context(|| {
             format!(
@@ -53,22 +62,18 @@ where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
     let name = dem_msgs::service_name(run, topic)?;
-    node.service_builder(&name)
-        .publish_subscribe::<[T]>()
-        .user_header::<dem_msgs::SnapshotHeader>()
-        .max_publishers(MAX_PUBLISHERS)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .max_nodes(MAX_NODES)
-        .subscriber_max_buffer_size(BUFFER)
-        .history_size(0)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .with_context(|| {
-            format!(
-                "opening slice service {name} (payload [{}])",
-                std::any::type_name::<T>()
-            )
-        })
+    with_qos(
+        node.service_builder(&name)
+            .publish_subscribe::<[T]>()
+            .user_header::<dem_msgs::SnapshotHeader>(),
+    )
+    .open_or_create()
+    .with_context(|| {
+        format!(
+            "opening slice service {name} (payload [{}])",
+            std::any::type_name::<T>()
+        )
+    })
 }
 
 /// Opens (or creates) the event service `/dem/<run>/<topic>` (wake-ups of the lock step).
