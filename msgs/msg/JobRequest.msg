@@ -7,6 +7,10 @@ uint32 KIND_RUN_STAGE=4
 uint32 KIND_WRITE_CHECKPOINT=5
 uint32 KIND_PUBLISH_SNAPSHOT=6
 uint32 KIND_SHUTDOWN=7
+uint32 KIND_PREPARE=8
+uint32 KIND_BIAXIAL=9
+uint32 KIND_HOLD_POINT=10
+uint32 KIND_PROBE=11
 
 # Identifier of the job, unique within a campaign.
 uint64 job_id

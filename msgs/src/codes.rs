@@ -88,6 +88,14 @@ code_enum! {
         PublishSnapshot = 6,
         /// Stop the node.
         Shutdown = 7,
+        /// Prepare a specimen: gas, isotropic compression, equilibrium.
+        Prepare = 8,
+        /// Biaxial loading, forking investigation points on the way.
+        Biaxial = 9,
+        /// Fine equilibration of an investigation point at constant stress.
+        HoldPoint = 10,
+        /// One stress probe.
+        Probe = 11,
     }
 }
 
@@ -181,11 +189,11 @@ mod tests {
         for &s in Severity::ALL {
             assert_eq!(Severity::try_from(u8::from(s)), Ok(s));
         }
-        let e = JobKind::try_from(9).unwrap_err();
+        let e = JobKind::try_from(99).unwrap_err();
         let text = e.to_string();
-        assert!(text.contains("JobKind") && text.contains('9'), "{text}");
+        assert!(text.contains("JobKind") && text.contains("99"), "{text}");
         assert!(
-            text.contains("1 = LoadCheckpoint") && text.contains("7 = Shutdown"),
+            text.contains("1 = LoadCheckpoint") && text.contains("11 = Probe"),
             "{text}"
         );
         assert!(JobKind::try_from(0).is_err());

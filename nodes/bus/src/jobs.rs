@@ -17,6 +17,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use dem_msgs::{Header, JobKind, JobRequest, JobResult, JobStatus};
 use dem_servo::{ComponentMode, Targets};
+use dem_sim::diagnostics::EquilibriumCriteria;
+use dem_sim::probe::{ProbeOutcome, ProbeSpec};
+use dem_sim::programme::{BiaxialSpec, PreparationSpec};
 use serde::{Deserialize, Serialize};
 
 /// Name of the job service topic: `/dem/<run>/jobs`.
@@ -66,6 +69,76 @@ pub enum Job {
     PublishSnapshot,
     /// Answer, then stop the node.
     Shutdown,
+    /// Prepare a specimen (seeded gas, stress-controlled isotropic compression to `P`,
+    /// equilibrium; friction restored and re-equilibrated for a lubricated one) in lock step with
+    /// the servo; it becomes the node's lab and is written to `checkpoint`. The result detail is
+    /// the [`dem_sim::programme::PreparationReport`].
+    Prepare {
+        /// The specimen and its preparation.
+        spec: Box<PreparationSpec>,
+        /// Where the prepared lab is written.
+        checkpoint: PathBuf,
+    },
+    /// Biaxial loading of the node's lab: at each of `fork_ratios` (increasing, > 1) a fork is
+    /// checkpointed to the matching path of `forks` and loading continues; the loading curve
+    /// (a `loading_curve` envelope of [`dem_sim::programme::Sample`]s) is written to `curve`
+    /// and the final lab to `checkpoint`. Ratios not reached are named in the result.
+    Biaxial {
+        /// The loading.
+        spec: BiaxialSpec,
+        /// Investigation stress ratios `s22/s11`.
+        fork_ratios: Vec<f64>,
+        /// One checkpoint path per ratio.
+        forks: Vec<PathBuf>,
+        /// The loading curve file.
+        curve: PathBuf,
+        /// The final lab.
+        checkpoint: PathBuf,
+    },
+    /// Fine equilibration of the node's lab at its present stress (an investigation point):
+    /// the [`dem_sim::probe::HoldOutcome`] goes to `result` (a `hold_result` envelope), the
+    /// equilibrated lab to `checkpoint`.
+    HoldPoint {
+        /// Criteria ("finely equilibrated": DESIGN §5).
+        criteria: EquilibriumCriteria,
+        /// Step budget.
+        max_steps: u64,
+        /// Steps between checks.
+        check_every: u64,
+        /// The outcome file.
+        result: PathBuf,
+        /// The equilibrated lab.
+        checkpoint: PathBuf,
+    },
+    /// One stress probe from the node's lab (load the investigation point first): the
+    /// [`ProbeRecord`] goes to `result` (a `probe_result` envelope). A probe out of budget is
+    /// answered `not_converged`, its record still written.
+    Probe {
+        /// The probe.
+        spec: ProbeSpec,
+        /// The result file.
+        result: PathBuf,
+    },
+}
+
+/// Checkpoint kind of a loading curve file.
+pub const CURVE_KIND: &str = "loading_curve";
+/// Checkpoint kind of a hold result file.
+pub const HOLD_KIND: &str = "hold_result";
+/// Checkpoint kind of a probe result file.
+pub const PROBE_KIND: &str = "probe_result";
+
+/// What a probe job writes: the outcome and what it cost.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProbeRecord {
+    /// The probe as asked.
+    pub spec: ProbeSpec,
+    /// What it measured.
+    pub outcome: ProbeOutcome,
+    /// Digest of the lab the probe started from.
+    pub start_digest: String,
+    /// Wall time of the probe, seconds.
+    pub wall_seconds: f64,
 }
 
 /// Why a job spec was refused: the field at fault and the reason.
@@ -117,6 +190,10 @@ impl Job {
             Job::WriteCheckpoint { .. } => JobKind::WriteCheckpoint,
             Job::PublishSnapshot => JobKind::PublishSnapshot,
             Job::Shutdown => JobKind::Shutdown,
+            Job::Prepare { .. } => JobKind::Prepare,
+            Job::Biaxial { .. } => JobKind::Biaxial,
+            Job::HoldPoint { .. } => JobKind::HoldPoint,
+            Job::Probe { .. } => JobKind::Probe,
         }
     }
 
@@ -189,6 +266,66 @@ impl Job {
                 }
             }
             Job::PublishSnapshot | Job::Shutdown => {}
+            Job::Prepare { spec, checkpoint } => {
+                nonempty("checkpoint", checkpoint)?;
+                spec.gas
+                    .validate()
+                    .and_then(|_| spec.contact_law().map(|_| ()))
+                    .and_then(|_| spec.equilibrium.validate())
+                    .map_err(|e| sim_err("spec", e))?;
+            }
+            Job::Biaxial {
+                spec,
+                fork_ratios,
+                forks,
+                curve,
+                checkpoint,
+            } => {
+                nonempty("curve", curve)?;
+                nonempty("checkpoint", checkpoint)?;
+                if forks.len() != fork_ratios.len() {
+                    return Err(spec_err(
+                        "forks",
+                        format!(
+                            "{} paths for {} fork_ratios: one path per ratio",
+                            forks.len(),
+                            fork_ratios.len()
+                        ),
+                    ));
+                }
+                for (k, r) in fork_ratios.iter().enumerate() {
+                    if !(r.is_finite() && *r > 1.0) {
+                        return Err(spec_err(
+                            &format!("fork_ratios[{k}]"),
+                            format!("{r}: must be finite and > 1"),
+                        ));
+                    }
+                }
+                if !(spec.inertia > 0.0 && spec.inertia <= 1e-2) {
+                    return Err(spec_err(
+                        "spec.inertia",
+                        format!("{}: allowed (0, 1e-2]", spec.inertia),
+                    ));
+                }
+            }
+            Job::HoldPoint {
+                criteria,
+                max_steps,
+                result,
+                checkpoint,
+                ..
+            } => {
+                nonempty("result", result)?;
+                nonempty("checkpoint", checkpoint)?;
+                criteria.validate().map_err(|e| sim_err("criteria", e))?;
+                if *max_steps == 0 {
+                    return Err(spec_err("max_steps", "must be >= 1"));
+                }
+            }
+            Job::Probe { spec, result } => {
+                nonempty("result", result)?;
+                spec.validate().map_err(|e| sim_err("spec", e))?;
+            }
         }
         Ok(())
     }
@@ -202,6 +339,17 @@ impl Job {
     pub fn request(&self, job_id: u64) -> Result<JobRequest> {
         JobRequest::new(job_id, self.kind(), &self.to_spec()?).context("building a job request")
     }
+}
+
+fn nonempty(field: &str, path: &std::path::Path) -> Result<(), SpecError> {
+    if path.as_os_str().is_empty() {
+        return Err(spec_err(field, "must not be empty"));
+    }
+    Ok(())
+}
+
+fn sim_err(field: &str, e: dem_sim::SimError) -> SpecError {
+    spec_err(field, e.to_string())
 }
 
 /// The servo targets of a `run_stage` job.

@@ -526,18 +526,24 @@ impl ServoEnd {
                         self.send(&last)?; // a repeat: the same answer, the law does not run twice
                         continue;
                     }
-                    if step <= last.header.step {
-                        continue; // an older boundary
+                    // an older boundary of the same simulator run is stale; a newer input at an
+                    // earlier step is a rewind (the simulator loaded a checkpoint)
+                    if step <= last.header.step && input.sequence <= last.sequence {
+                        continue;
                     }
                 }
+                // The simulator echoes the state of the last command it applied: a law of the
+                // same kind always continues from it (the identity in a continuous run; the
+                // checkpoint's state after a rewind; the old servo's after a restart). A law of
+                // another kind starts fresh at its first boundary.
+                let same_kind =
+                    input.handover_valid == 1 && input.handover_law()? == self.law.name();
+                if same_kind {
+                    self.law.set_state(input.handover_state);
+                } else if self.took_over.is_none() {
+                    self.law.reset();
+                }
                 if self.took_over.is_none() {
-                    let same_kind =
-                        input.handover_valid == 1 && input.handover_law()? == self.law.name();
-                    if same_kind {
-                        self.law.set_state(input.handover_state);
-                    } else {
-                        self.law.reset();
-                    }
                     self.took_over = Some(same_kind);
                 }
                 let cmd = command_for(&mut self.law, &input)?;

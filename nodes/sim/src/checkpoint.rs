@@ -104,7 +104,14 @@ pub fn save<T: Serialize>(path: &Path, payload: &T, kind: &str) -> SimResult<()>
         std::fs::create_dir_all(dir).map_err(io(format!("creating {}", dir.display())))?;
     }
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text).map_err(io(format!("writing {}", tmp.display())))?;
+    {
+        use std::io::Write;
+        let mut f =
+            std::fs::File::create(&tmp).map_err(io(format!("creating {}", tmp.display())))?;
+        f.write_all(text.as_bytes())
+            .and_then(|_| f.sync_all())
+            .map_err(io(format!("writing {}", tmp.display())))?;
+    }
     std::fs::rename(&tmp, path).map_err(io(format!(
         "renaming {} to {}",
         tmp.display(),

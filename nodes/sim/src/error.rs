@@ -64,6 +64,15 @@ pub enum SimError {
         /// The unmet criterion and its value.
         detail: String,
     },
+    /// The stage was stopped from outside (a signal, a lost transport) at a control boundary;
+    /// the state is consistent there.
+    #[error("stopped at step {step}: {reason}")]
+    Interrupted {
+        /// Step of the boundary.
+        step: u64,
+        /// Why.
+        reason: String,
+    },
     /// File input/output.
     #[error("{context}: {source}")]
     Io {

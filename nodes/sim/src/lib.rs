@@ -21,6 +21,7 @@ pub mod lammps;
 pub mod neighbors;
 pub mod params;
 pub mod particles;
+pub mod probe;
 pub mod programme;
 pub mod scene;
 pub mod stability;

@@ -203,6 +203,31 @@ pub struct Lab {
 /// Kind name of a `Lab` checkpoint.
 pub const LAB_CHECKPOINT: &str = "lab";
 
+/// What answers the control boundaries of a stage: `command(targets, observation)` returns the
+/// strain rate `[e11, e22, e12]` (1/time, compression positive) for the coming period. The lab's
+/// own servo law ([`InProcess`]) or a servo in another process over the lock step; the
+/// arithmetic of a stage is the same either way, so both give bit-identical trajectories.
+pub trait Controller {
+    /// The strain rate for the period starting at `obs`.
+    fn command(&mut self, targets: &Targets, obs: &Observation) -> SimResult<[f64; 3]>;
+
+    /// Called at the control boundary that ends each period (to publish the state, report
+    /// progress or stop); an error ends the stage. Does nothing by default.
+    fn after_period(&mut self, _lab: &mut Lab) -> SimResult<()> {
+        Ok(())
+    }
+}
+
+/// The lab's own servo law, run in this process (a copy taken at the start of a stage and put
+/// back at its end by the `Lab` methods that use it).
+pub struct InProcess(pub ServoLaw);
+
+impl Controller for InProcess {
+    fn command(&mut self, targets: &Targets, obs: &Observation) -> SimResult<[f64; 3]> {
+        Ok(self.0.command(targets, obs))
+    }
+}
+
 impl Lab {
     /// A lab around `sim`.
     pub fn new(
@@ -249,9 +274,25 @@ impl Lab {
 
     /// One control period: measure, ask the servo, take `control_period` steps.
     pub fn control_step(&mut self) -> SimResult<[f64; 3]> {
-        let mut servo = self.servo.clone();
-        let stress = self.control_step_with(|targets, obs| Ok(servo.command(targets, obs)))?;
-        self.servo = servo;
+        self.with_own_servo(|lab, ctl| lab.control_step_with(|t, o| ctl.command(t, o)))
+    }
+
+    /// Runs `stage` with the lab's own servo law as the controller, and keeps the law's state.
+    fn with_own_servo<T>(
+        &mut self,
+        stage: impl FnOnce(&mut Lab, &mut InProcess) -> SimResult<T>,
+    ) -> SimResult<T> {
+        let mut ctl = InProcess(self.servo.clone());
+        let out = stage(self, &mut ctl);
+        self.servo = ctl.0;
+        out
+    }
+
+    /// One control period with `ctl`: [`Lab::control_step_with`], then
+    /// [`Controller::after_period`]. Returns the stress measured at the start of the period.
+    pub fn period(&mut self, ctl: &mut dyn Controller) -> SimResult<[f64; 3]> {
+        let stress = self.control_step_with(|t, o| ctl.command(t, o))?;
+        ctl.after_period(self)?;
         Ok(stress)
     }
 
@@ -323,6 +364,17 @@ impl Lab {
         max_steps: u64,
         check_every: u64,
     ) -> SimResult<EquilibriumReport> {
+        self.with_own_servo(|lab, ctl| lab.equilibrate_with(ctl, criteria, max_steps, check_every))
+    }
+
+    /// [`Lab::equilibrate`] with an external controller.
+    pub fn equilibrate_with(
+        &mut self,
+        ctl: &mut dyn Controller,
+        criteria: &EquilibriumCriteria,
+        max_steps: u64,
+        check_every: u64,
+    ) -> SimResult<EquilibriumReport> {
         criteria.validate()?;
         let start = self.sim.step;
         let check_every = check_every.max(self.control_period);
@@ -352,7 +404,7 @@ impl Lab {
                 }
                 next_check = self.sim.step + check_every;
             }
-            self.control_step()?;
+            self.period(ctl)?;
         }
     }
 }
@@ -461,36 +513,62 @@ pub struct PreparationReport {
 /// re-equilibrated. `progress` is called with `(stage, step)` from time to time.
 pub fn prepare(
     spec: &PreparationSpec,
+    progress: impl FnMut(&str, u64),
+) -> SimResult<(Lab, PreparationReport)> {
+    let lab = spec.initial_lab()?;
+    let mut ctl = InProcess(lab.servo.clone());
+    let (mut lab, report) = prepare_with(lab, &mut ctl, spec, progress)?;
+    lab.servo = ctl.0;
+    Ok((lab, report))
+}
+
+impl PreparationSpec {
+    /// The gas of the specimen in a lab under isotropic stress targets `P`, with the time step
+    /// and the servo law (gains, compression rate cap) of the preparation: what
+    /// [`prepare_with`] starts from, and what a servo in another process must be built like.
+    pub fn initial_lab(&self) -> SimResult<Lab> {
+        require_positive("skin", self.skin)?;
+        require_positive("compression_inertia", self.compression_inertia)?;
+        let final_law = self.contact_law()?;
+        let mut law = final_law;
+        if self.lubricated {
+            law.mu = 0.0;
+        }
+        let (particles, cell) = self.gas.generate()?;
+        let estimate = crate::stability::estimate(&final_law, particles.min_mass());
+        let dt = self
+            .time_step
+            .dt(&final_law, particles.min_mass(), estimate.c_limit)?;
+        let sim = SimState::new(particles, cell, law, dt, self.skin * self.scale.diameter)?;
+        let servo = self
+            .servo
+            .build(&final_law, &self.scale, dt, self.compression_inertia)?;
+        let p = self.scale.pressure;
+        Ok(Lab::new(
+            sim,
+            servo,
+            Targets::stress(p, p, 0.0),
+            self.servo.control_period,
+            self.scale,
+        ))
+    }
+}
+
+/// [`prepare`] from `lab` (made by [`PreparationSpec::initial_lab`]) with an external
+/// controller.
+pub fn prepare_with(
+    mut lab: Lab,
+    ctl: &mut dyn Controller,
+    spec: &PreparationSpec,
     mut progress: impl FnMut(&str, u64),
 ) -> SimResult<(Lab, PreparationReport)> {
-    require_positive("skin", spec.skin)?;
-    require_positive("compression_inertia", spec.compression_inertia)?;
     let final_law = spec.contact_law()?;
-    let mut law = final_law;
-    if spec.lubricated {
-        law.mu = 0.0;
-    }
-    let (particles, cell) = spec.gas.generate()?;
-    let estimate = crate::stability::estimate(&final_law, particles.min_mass());
-    let dt = spec
-        .time_step
-        .dt(&final_law, particles.min_mass(), estimate.c_limit)?;
-    let sim = SimState::new(particles, cell, law, dt, spec.skin * spec.scale.diameter)?;
-    let servo = spec
-        .servo
-        .build(&final_law, &spec.scale, dt, spec.compression_inertia)?;
+    let estimate = crate::stability::estimate(&final_law, lab.sim.particles.min_mass());
     let p = spec.scale.pressure;
-    let mut lab = Lab::new(
-        sim,
-        servo,
-        Targets::stress(p, p, 0.0),
-        spec.servo.control_period,
-        spec.scale,
-    );
     // compression: until the mean stress first reaches P
     let start = lab.sim.step;
     loop {
-        let s = lab.control_step()?;
+        let s = lab.period(ctl)?;
         if 0.5 * (s[0] + s[1]) >= p {
             break;
         }
@@ -511,11 +589,13 @@ pub fn prepare(
     let compression_steps = lab.sim.step - start;
     progress("equilibration", lab.sim.step);
     let eq_start = lab.sim.step;
-    let mut equilibrium = lab.equilibrate(&spec.equilibrium, spec.max_steps, spec.check_every)?;
+    let mut equilibrium =
+        lab.equilibrate_with(ctl, &spec.equilibrium, spec.max_steps, spec.check_every)?;
     if spec.lubricated {
         lab.sim.law.set_friction(final_law.mu)?;
         progress("equilibration with friction", lab.sim.step);
-        equilibrium = lab.equilibrate(&spec.equilibrium, spec.max_steps, spec.check_every)?;
+        equilibrium =
+            lab.equilibrate_with(ctl, &spec.equilibrium, spec.max_steps, spec.check_every)?;
     }
     let report = PreparationReport {
         compression_steps,
@@ -564,8 +644,41 @@ impl Lab {
     pub fn biaxial(
         &mut self,
         spec: &BiaxialSpec,
-        mut on_sample: impl FnMut(&Sample),
+        on_sample: impl FnMut(&Sample),
     ) -> SimResult<Vec<Sample>> {
+        self.with_own_servo(|lab, ctl| {
+            lab.biaxial_with(ctl, spec, on_sample, &[], |_, _| Ok(()))
+                .map(|(curve, _)| curve)
+        })
+    }
+
+    /// [`Lab::biaxial`] with an external controller and investigation points: each time the
+    /// stress ratio `s22/s11` first reaches the next of `fork_ratios` (increasing, > 1),
+    /// `on_fork(index, lab)` is called with the lab at that control boundary (to checkpoint a
+    /// fork) and loading continues. Returns the curve and the forks reached, `(index, sample)`.
+    /// The stage ends at `max_axial_strain` or `stop_stress_ratio`, whichever comes first.
+    pub fn biaxial_with(
+        &mut self,
+        ctl: &mut dyn Controller,
+        spec: &BiaxialSpec,
+        mut on_sample: impl FnMut(&Sample),
+        fork_ratios: &[f64],
+        mut on_fork: impl FnMut(usize, &mut Lab) -> SimResult<()>,
+    ) -> SimResult<(Vec<Sample>, Vec<(usize, Sample)>)> {
+        for (k, w) in fork_ratios.windows(2).enumerate() {
+            if !(w[1] > w[0]) {
+                return Err(SimError::invalid(
+                    &format!("fork_ratios[{}]", k + 1),
+                    w[1],
+                    format!("increasing: > fork_ratios[{k}] = {}", w[0]),
+                ));
+            }
+        }
+        if let Some(r) = fork_ratios.first()
+            && !(*r > 1.0 && r.is_finite())
+        {
+            return Err(SimError::invalid("fork_ratios[0]", r, "finite and > 1"));
+        }
         require_positive("inertia", spec.inertia)?;
         require_positive("max_axial_strain", spec.max_axial_strain)?;
         if spec.inertia > 1e-2 {
@@ -588,9 +701,22 @@ impl Lab {
         let record_every = spec.record_every.max(self.control_period);
         let mut curve = vec![self.sample()?];
         on_sample(&curve[0]);
+        let mut forks = Vec::new();
         let mut next = self.sim.step + record_every;
         loop {
-            let s = self.control_step()?;
+            let s = self.period(ctl)?;
+            // forks test the stress of the boundary just reached (cached for the next command)
+            let boundary = self.stress()?;
+            if let Some(&ratio) = fork_ratios.get(forks.len())
+                && boundary[1] >= ratio * boundary[0]
+            {
+                let index = forks.len();
+                let sample = self.sample()?;
+                on_fork(index, self)?;
+                on_sample(&sample);
+                curve.push(sample);
+                forks.push((index, sample));
+            }
             if self.sim.step >= next {
                 let sample = self.sample()?;
                 on_sample(&sample);
@@ -603,7 +729,7 @@ impl Lab {
                 let sample = self.sample()?;
                 on_sample(&sample);
                 curve.push(sample);
-                return Ok(curve);
+                return Ok((curve, forks));
             }
         }
     }

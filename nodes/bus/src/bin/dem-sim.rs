@@ -156,6 +156,11 @@ impl Stage {
                     .map_err(|e| dem_sim::SimError::invalid("lock step", step, e.to_string()))?;
                 Ok(rate)
             })?;
+            if let Some((law, state)) = self.link.last_law()
+                && law == lab.servo.name()
+            {
+                lab.servo.set_state(*state);
+            }
             if let Some(w) = traj.as_deref_mut() {
                 writeln!(w, "{step},{},{}", hex3(stress), hex3(rate))?;
             }
@@ -311,6 +316,98 @@ fn one_stage(args: &Args, stage: &mut Stage, mut lab: Lab, periods: u64) -> Resu
     Ok(())
 }
 
+/// The lock step as the controller of a lab stage run by a job: each boundary is exchanged
+/// with the servo, the cell state is published, progress is reported, and a signal stops the
+/// stage at a boundary. The lab's servo state follows the servo's after every period, so a
+/// checkpoint written during or after the stage hands the right state to the next servo.
+struct LinkCtl<'a> {
+    stage: &'a mut Stage,
+    job: u64,
+    label: &'static str,
+    start_step: u64,
+    budget_steps: u64,
+    periods: u64,
+}
+
+impl<'a> LinkCtl<'a> {
+    fn new(stage: &'a mut Stage, lab: &Lab, job: u64, label: &'static str, budget: u64) -> Self {
+        LinkCtl {
+            stage,
+            job,
+            label,
+            start_step: lab.sim.step,
+            budget_steps: budget.max(1),
+            periods: 0,
+        }
+    }
+}
+
+impl dem_sim::programme::Controller for LinkCtl<'_> {
+    fn command(
+        &mut self,
+        targets: &Targets,
+        obs: &dem_servo::Observation,
+    ) -> dem_sim::SimResult<[f64; 3]> {
+        if self.stage.stop.load(Ordering::Relaxed) {
+            return Err(dem_sim::SimError::Interrupted {
+                step: obs.step,
+                reason: "signal received".into(),
+            });
+        }
+        self.stage
+            .link
+            .exchange(targets, obs)
+            .map_err(|e| dem_sim::SimError::Interrupted {
+                step: obs.step,
+                reason: format!("lock step: {e:#}"),
+            })
+    }
+
+    fn after_period(&mut self, lab: &mut Lab) -> dem_sim::SimResult<()> {
+        self.periods += 1;
+        if let Some((law, state)) = self.stage.link.last_law()
+            && law == lab.servo.name()
+        {
+            lab.servo.set_state(*state);
+        }
+        let step = lab.sim.step;
+        let io = |e: anyhow::Error| dem_sim::SimError::Interrupted {
+            step,
+            reason: format!("{e:#}"),
+        };
+        let every = self.stage.diagnostics_every;
+        if every > 0 && self.periods.is_multiple_of(every) {
+            self.stage.net = NetworkDiagnostics::measure(lab).map_err(io)?;
+        }
+        let stress = lab.stress()?;
+        if let Ok(msg) = dem_bus::state::cell_state(lab, stress, &self.stage.net) {
+            // monitoring is best effort: a full subscriber must not stop the stage
+            let _ = self.stage.cell_pub.send_copy(msg);
+        }
+        if self.periods.is_multiple_of(100) {
+            let done = lab.sim.step - self.start_step;
+            let mut p = dem_msgs::JobProgress {
+                job_id: self.job,
+                header: Header::now(lab.sim.step, lab.sim.time),
+                fraction: (done as f64 / self.budget_steps as f64).min(1.0),
+                steps_done: done,
+                ..Default::default()
+            };
+            let _ = p.set_message(&format!("{}: {done} steps", self.label));
+            if p.validate().is_ok() {
+                let _ = self.stage.progress_pub.send_copy(p);
+            }
+        }
+        Ok(())
+    }
+}
+
+fn no_lab(job: &str) -> Outcome {
+    rejected(format!(
+        "{job}: no lab loaded (send a load_checkpoint or prepare job first)"
+    ))
+}
+
 /// Outcome of one job: status and detail, and whether the node should stop.
 struct Outcome {
     status: JobStatus,
@@ -362,6 +459,7 @@ fn run_job(
     run: &str,
     lab: &mut Option<Lab>,
     job: Job,
+    job_id: u64,
 ) -> Result<Outcome> {
     match job {
         Job::LoadCheckpoint { path } => {
@@ -442,6 +540,120 @@ fn run_job(
             detail: serde_json::json!({ "shutdown": true }).to_string(),
             exit: true,
         }),
+        Job::Prepare { spec, checkpoint } => {
+            let mut new = spec.initial_lab()?;
+            stage.adopt(&mut new)?;
+            let budget = spec.max_steps;
+            let mut ctl = LinkCtl::new(stage, &new, job_id, "prepare", budget);
+            let (new, report) = dem_sim::programme::prepare_with(new, &mut ctl, &spec, |_, _| {})?;
+            checkpoint::save(&checkpoint, &new, LAB_CHECKPOINT)?;
+            let mut detail = serde_json::to_value(report)?;
+            detail["step"] = new.sim.step.into();
+            detail["digest"] = checkpoint::digest(&new.sim).into();
+            *lab = Some(new);
+            Ok(ok(detail))
+        }
+        Job::Biaxial {
+            spec,
+            fork_ratios,
+            forks,
+            curve,
+            checkpoint,
+        } => {
+            let Some(l) = lab.as_mut() else {
+                return Ok(no_lab("biaxial"));
+            };
+            let mut ctl = LinkCtl::new(stage, l, job_id, "biaxial", u64::MAX);
+            let (samples, reached) = l.biaxial_with(
+                &mut ctl,
+                &spec,
+                |_| {},
+                &fork_ratios,
+                |k, fork| checkpoint::save(&forks[k], fork, LAB_CHECKPOINT),
+            )?;
+            checkpoint::save(&curve, &samples, dem_bus::jobs::CURVE_KIND)?;
+            checkpoint::save(&checkpoint, l, LAB_CHECKPOINT)?;
+            let peak = samples
+                .iter()
+                .map(|s| s.stress[1] / s.stress[0])
+                .fold(f64::NEG_INFINITY, f64::max);
+            let missing: Vec<f64> = fork_ratios[reached.len()..].to_vec();
+            Ok(ok(serde_json::json!({
+                "step": l.sim.step,
+                "digest": checkpoint::digest(&l.sim),
+                "forks": reached.iter().map(|(k, s)| serde_json::json!({
+                    "index": k, "step": s.step, "ratio": s.stress[1] / s.stress[0],
+                })).collect::<Vec<_>>(),
+                "not_reached": missing,
+                "peak_ratio": peak,
+                "samples": samples.len(),
+            })))
+        }
+        Job::HoldPoint {
+            criteria,
+            max_steps,
+            check_every,
+            result,
+            checkpoint,
+        } => {
+            let Some(l) = lab.as_mut() else {
+                return Ok(no_lab("hold_point"));
+            };
+            let mut ctl = LinkCtl::new(stage, l, job_id, "hold_point", max_steps);
+            let outcome = l.hold_investigation_point(&mut ctl, &criteria, max_steps, check_every)?;
+            checkpoint::save(&result, &outcome, dem_bus::jobs::HOLD_KIND)?;
+            checkpoint::save(&checkpoint, l, LAB_CHECKPOINT)?;
+            Ok(Outcome {
+                status: if outcome.converged {
+                    JobStatus::Ok
+                } else {
+                    JobStatus::NotConverged
+                },
+                detail: serde_json::json!({
+                    "step": l.sim.step,
+                    "digest": checkpoint::digest(&l.sim),
+                    "steps": outcome.steps,
+                    "converged": outcome.converged,
+                    "creep": outcome.creep,
+                    "equilibrium": outcome.equilibrium,
+                })
+                .to_string(),
+                exit: false,
+            })
+        }
+        Job::Probe { spec, result } => {
+            let Some(l) = lab.as_mut() else {
+                return Ok(no_lab("probe"));
+            };
+            let start_digest = checkpoint::digest(&l.sim);
+            let started = std::time::Instant::now();
+            let mut ctl = LinkCtl::new(stage, l, job_id, "probe", spec.max_steps);
+            let outcome = l.probe_with(&mut ctl, &spec)?;
+            let record = dem_bus::jobs::ProbeRecord {
+                spec,
+                outcome,
+                start_digest,
+                wall_seconds: started.elapsed().as_secs_f64(),
+            };
+            checkpoint::save(&result, &record, dem_bus::jobs::PROBE_KIND)?;
+            let o = &record.outcome;
+            Ok(Outcome {
+                status: if o.converged {
+                    JobStatus::Ok
+                } else {
+                    JobStatus::NotConverged
+                },
+                detail: serde_json::json!({
+                    "step": l.sim.step,
+                    "deps": o.deps,
+                    "steps": o.steps,
+                    "converged": o.converged,
+                    "wall_seconds": record.wall_seconds,
+                })
+                .to_string(),
+                exit: false,
+            })
+        }
     }
 }
 
@@ -474,7 +686,7 @@ fn serve(args: &Args, node: &Node<Svc>, stage: &mut Stage, mut lab: Option<Lab>)
             Err(e) => rejected(e.to_string()),
             Ok(job) => {
                 stage.current_job = Some(request.job_id);
-                let result = run_job(stage, node, &args.run, &mut lab, job);
+                let result = run_job(stage, node, &args.run, &mut lab, job, request.job_id);
                 stage.current_job = None;
                 match result {
                     Ok(o) => o,
