@@ -328,7 +328,7 @@ fn unknown_codes_are_refused() {
     let (path, text) = field_err(r.validate());
     assert_eq!(path, "kind");
     assert!(text.contains("JobKind code 0"), "{text}");
-    r.kind = 8;
+    r.kind = 12;
     assert_eq!(field_err(r.validate()).0, "kind");
 
     let mut r = job_result();

@@ -13,6 +13,7 @@
 pub mod convert;
 pub mod jobs;
 pub mod lockstep;
+pub mod parent;
 pub mod ports;
 pub mod snapshot;
 pub mod state;

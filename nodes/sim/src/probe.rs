@@ -53,7 +53,7 @@ impl ProbeSpec {
         for (k, v) in self.dsigma.iter().enumerate() {
             if !v.is_finite() {
                 return Err(SimError::invalid(
-                    &format!("dsigma[{k}]"),
+                    format!("dsigma[{k}]"),
                     v,
                     "finite (force/length)",
                 ));
@@ -136,7 +136,7 @@ fn stress_targets(targets: &Targets) -> SimResult<[f64; 3]> {
             ComponentMode::Stress(s) => *s,
             ComponentMode::StrainRate(r) => {
                 return Err(SimError::invalid(
-                    &format!("targets[{k}]"),
+                    format!("targets[{k}]"),
                     r,
                     "a stress-controlled component (probes start from a state held at constant \
                      stress: fork an investigation point first)",
@@ -195,14 +195,8 @@ impl Lab {
         let h0 = self.sim.cell.h;
         let start = self.sim.step;
         let mut history = Vec::new();
-        let (converged, equilibrium) = self.hold_with(
-            ctl,
-            criteria,
-            start,
-            max_steps,
-            check_every,
-            &mut history,
-        )?;
+        let (converged, equilibrium) =
+            self.hold_with(ctl, criteria, start, max_steps, check_every, &mut history)?;
         Ok(HoldOutcome {
             creep: strain_between(&h0, &self.sim.cell.h),
             targets,

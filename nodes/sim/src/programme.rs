@@ -153,6 +153,9 @@ impl ServoSpec {
     }
 }
 
+/// A fork of a biaxial test: the index of the stress ratio reached and the sample there.
+pub type Fork = (usize, Sample);
+
 /// One point of a loading curve.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sample {
@@ -664,11 +667,11 @@ impl Lab {
         mut on_sample: impl FnMut(&Sample),
         fork_ratios: &[f64],
         mut on_fork: impl FnMut(usize, &mut Lab) -> SimResult<()>,
-    ) -> SimResult<(Vec<Sample>, Vec<(usize, Sample)>)> {
+    ) -> SimResult<(Vec<Sample>, Vec<Fork>)> {
         for (k, w) in fork_ratios.windows(2).enumerate() {
-            if !(w[1] > w[0]) {
+            if w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater) {
                 return Err(SimError::invalid(
-                    &format!("fork_ratios[{}]", k + 1),
+                    format!("fork_ratios[{}]", k + 1),
                     w[1],
                     format!("increasing: > fork_ratios[{k}] = {}", w[0]),
                 ));

@@ -45,6 +45,9 @@ struct Args {
     /// Busy-poll before blocking, microseconds.
     #[arg(long, default_value_t = 50)]
     spin_us: u64,
+    /// Stop when the process that started this one exits (supervisors that may be killed).
+    #[arg(long)]
+    exit_with_parent: bool,
 }
 
 fn main() -> Result<()> {
@@ -59,6 +62,9 @@ fn main() -> Result<()> {
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
         .context("installing the signal handler")?;
+    if args.exit_with_parent {
+        dem_bus::parent::stop_when_parent_exits(stop.clone(), "dem-servo");
+    }
     let cfg = LockstepConfig {
         spin: Duration::from_micros(args.spin_us),
         ..LockstepConfig::default()

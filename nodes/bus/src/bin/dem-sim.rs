@@ -65,6 +65,9 @@ struct Args {
     /// Serve jobs on /dem/<run>/jobs instead of running one stage.
     #[arg(long)]
     serve: bool,
+    /// Stop when the process that started this one exits (supervisors that may be killed).
+    #[arg(long)]
+    exit_with_parent: bool,
 }
 
 fn parse_targets(text: &str) -> Result<Targets> {
@@ -255,6 +258,9 @@ fn main() -> Result<()> {
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
         .context("installing the signal handler")?;
+    if args.exit_with_parent {
+        dem_bus::parent::stop_when_parent_exits(stop.clone(), "dem-sim");
+    }
     let progress_pub = dem_bus::ports::pubsub::<dem_msgs::JobProgress>(
         &state_node,
         &args.run,
@@ -600,7 +606,8 @@ fn run_job(
                 return Ok(no_lab("hold_point"));
             };
             let mut ctl = LinkCtl::new(stage, l, job_id, "hold_point", max_steps);
-            let outcome = l.hold_investigation_point(&mut ctl, &criteria, max_steps, check_every)?;
+            let outcome =
+                l.hold_investigation_point(&mut ctl, &criteria, max_steps, check_every)?;
             checkpoint::save(&result, &outcome, dem_bus::jobs::HOLD_KIND)?;
             checkpoint::save(&checkpoint, l, LAB_CHECKPOINT)?;
             Ok(Outcome {

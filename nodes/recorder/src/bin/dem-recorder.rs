@@ -50,6 +50,9 @@ struct Args {
     /// iceoryx2 node name.
     #[arg(long, default_value = "recorder")]
     node_name: String,
+    /// Stop (finishing the file) when the process that started this one exits.
+    #[arg(long)]
+    exit_with_parent: bool,
 }
 
 /// The MCAP path: `--out`, which must lie in the bag folder if there is one, or
@@ -110,6 +113,9 @@ fn main() -> Result<()> {
         let stop = stop.clone();
         ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
             .context("installing the SIGINT/SIGTERM handler")?;
+    }
+    if args.exit_with_parent {
+        dem_bus::parent::stop_when_parent_exits(stop.clone(), "dem-recorder");
     }
     let options = WriterOptions {
         chunk_size: args.chunk_size,

@@ -1,0 +1,378 @@
+//! A sim worker: a `dem-sim --serve` process and its `dem-servo` process, in lock step over
+//! iceoryx2 under their own run id, driven through the job service `/dem/<run>/jobs`.
+//!
+//! The worker watches both processes while a job runs: a dead simulator is reported as
+//! [`JobError::WorkerDied`] (the orchestrator re-queues the job and restarts the worker); a dead
+//! servo alone is restarted in place (the simulator pauses meanwhile and continues from the
+//! echoed servo state, so the job's result does not change).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use dem_bus::jobs::Job;
+use dem_msgs::{JobResult, JobStatus};
+use iceoryx2::port::client::Client;
+use iceoryx2::prelude::*;
+
+use dem_bus::ports::Svc;
+
+/// How a worker's servo is built (`dem-servo --law --modulus --relax-time --max-rate`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServoArgs {
+    /// Registry name of the law.
+    pub law: String,
+    /// Modulus of the gains, force/length.
+    pub modulus: f64,
+    /// Closed-loop time constant, time.
+    pub relax_time: f64,
+    /// Rate cap of stress-controlled components, 1/time.
+    pub max_rate: f64,
+}
+
+/// Why a job did not give a result.
+#[derive(Debug, thiserror::Error)]
+pub enum JobError {
+    /// The simulator process died (or was killed) while the job ran.
+    #[error("worker {worker}: simulator died during the job ({status})")]
+    WorkerDied {
+        /// Worker index.
+        worker: usize,
+        /// Exit status.
+        status: String,
+    },
+    /// The job ran and failed, or was refused.
+    #[error("worker {worker}: job `{job}` {status}: {detail}")]
+    Failed {
+        /// Worker index.
+        worker: usize,
+        /// The sim job's name.
+        job: String,
+        /// Status name.
+        status: String,
+        /// The simulator's detail.
+        detail: String,
+    },
+    /// Transport or process management trouble.
+    #[error("worker {worker}: {source:#}")]
+    Other {
+        /// Worker index.
+        worker: usize,
+        /// The error.
+        source: anyhow::Error,
+    },
+}
+
+/// The answer to one sim job.
+#[derive(Debug, Clone)]
+pub struct Answer {
+    /// Status (ok or not converged; failures are [`JobError::Failed`]).
+    pub status: JobStatus,
+    /// The JSON detail.
+    pub detail: serde_json::Value,
+}
+
+type JobClient = Client<Svc, dem_msgs::JobRequest, (), JobResult, ()>;
+
+/// One worker.
+pub struct Worker {
+    /// Index in the pool.
+    pub index: usize,
+    /// Run id of its lock step.
+    pub run: String,
+    bin_dir: PathBuf,
+    log_dir: PathBuf,
+    sim: Option<Child>,
+    servo: Option<Child>,
+    servo_args: Option<ServoArgs>,
+    recorder: Option<Child>,
+    record: Option<PathBuf>,
+    node: Node<Svc>,
+    client: JobClient,
+    next_id: u64,
+    /// Restarts of the simulator so far.
+    pub restarts: u32,
+}
+
+fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child> {
+    let out = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("opening log {}", log.display()))?;
+    let err = out.try_clone().context("cloning a log handle")?;
+    Command::new(bin)
+        .args(args)
+        .env("IOX2_LOG_LEVEL", "error")
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("starting {}", bin.display()))
+}
+
+fn stop(child: &mut Option<Child>) {
+    if let Some(mut c) = child.take() {
+        // SIGTERM first: the nodes finish cleanly (the recorder writes its summary)
+        let _ = Command::new("kill")
+            .args(["-TERM", &c.id().to_string()])
+            .status();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = c.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+}
+
+impl Worker {
+    /// Starts worker `index` of campaign `campaign`: its simulator (and recorder, if
+    /// `record` names an MCAP file). The servo starts with the first job.
+    pub fn start(
+        campaign: &str,
+        index: usize,
+        bin_dir: &Path,
+        log_dir: &Path,
+        record: Option<PathBuf>,
+    ) -> Result<Worker> {
+        let run = format!("{campaign}_w{index}");
+        std::fs::create_dir_all(log_dir)
+            .with_context(|| format!("creating {}", log_dir.display()))?;
+        let node = dem_bus::ports::node(&format!("orchestrator_{run}"))?;
+        let client = dem_bus::jobs::service(&node, &run)?
+            .client_builder()
+            .create()
+            .context("creating the job client")?;
+        let mut w = Worker {
+            index,
+            run,
+            bin_dir: bin_dir.to_path_buf(),
+            log_dir: log_dir.to_path_buf(),
+            sim: None,
+            servo: None,
+            servo_args: None,
+            recorder: None,
+            record,
+            node,
+            client,
+            next_id: 1,
+            restarts: 0,
+        };
+        w.start_sim()?;
+        if let Some(path) = w.record.clone() {
+            let args = vec![
+                "--run".to_string(),
+                w.run.clone(),
+                "--out".into(),
+                path.display().to_string(),
+                "--topics".into(),
+                "cell_state,events,job_progress".into(),
+                "--node-name".into(),
+                format!("recorder_{}", w.run),
+                "--exit-with-parent".into(),
+            ];
+            let log = w.log_dir.join(format!("{}.recorder.log", w.run));
+            w.recorder = Some(spawn(&w.bin_dir.join("dem-recorder"), &args, &log)?);
+        }
+        Ok(w)
+    }
+
+    fn start_sim(&mut self) -> Result<()> {
+        let args = vec![
+            "--serve".to_string(),
+            "--exit-with-parent".into(),
+            "--run".into(),
+            self.run.clone(),
+            "--node-name".into(),
+            format!("sim_{}", self.run),
+        ];
+        let log = self.log_dir.join(format!("{}.sim.log", self.run));
+        self.sim = Some(spawn(&self.bin_dir.join("dem-sim"), &args, &log)?);
+        Ok(())
+    }
+
+    fn start_servo(&mut self, s: &ServoArgs) -> Result<()> {
+        let args = vec![
+            "--run".to_string(),
+            self.run.clone(),
+            "--law".into(),
+            s.law.clone(),
+            "--modulus".into(),
+            format!("{:e}", s.modulus),
+            "--relax-time".into(),
+            format!("{:e}", s.relax_time),
+            "--max-rate".into(),
+            format!("{:e}", s.max_rate),
+            "--node-name".into(),
+            format!("servo_{}", self.run),
+            "--exit-with-parent".into(),
+        ];
+        let log = self.log_dir.join(format!("{}.servo.log", self.run));
+        self.servo = Some(spawn(&self.bin_dir.join("dem-servo"), &args, &log)?);
+        self.servo_args = Some(s.clone());
+        Ok(())
+    }
+
+    /// Makes sure a servo built with `s` answers the simulator (restarting it if its settings
+    /// differ or it died). Float arguments are printed exactly (`{:e}` round-trips).
+    pub fn ensure_servo(&mut self, s: &ServoArgs) -> Result<()> {
+        let alive = match self.servo.as_mut() {
+            Some(c) => matches!(c.try_wait(), Ok(None)),
+            None => false,
+        };
+        if alive && self.servo_args.as_ref() == Some(s) {
+            return Ok(());
+        }
+        stop(&mut self.servo);
+        self.start_servo(s)
+    }
+
+    /// The simulator's process id (tests kill it).
+    pub fn sim_pid(&self) -> Option<u32> {
+        self.sim.as_ref().map(Child::id)
+    }
+
+    /// Kills and restarts the simulator and the servo (after a death).
+    pub fn restart(&mut self) -> Result<()> {
+        stop(&mut self.sim);
+        stop(&mut self.servo);
+        self.restarts += 1;
+        self.node.try_cleanup_dead_nodes();
+        self.start_sim()
+    }
+
+    /// Sends one job and waits for its answer, watching the processes; `servo` is the servo
+    /// the job needs.
+    pub fn run(&mut self, job: &Job, servo: &ServoArgs) -> Result<Answer, JobError> {
+        let worker = self.index;
+        let other = |source: anyhow::Error| JobError::Other { worker, source };
+        self.ensure_servo(servo).map_err(other)?;
+        let id = self.next_id;
+        self.next_id += 1;
+        let request = job.request(id).map_err(other)?;
+        let name = format!("{:?}", job.kind());
+        // the server may still be starting: resend until it is there
+        let started = Instant::now();
+        let pending = loop {
+            self.check_sim()?;
+            let servers = self.client_servers();
+            if servers > 0 {
+                break self
+                    .client
+                    .send_copy(request)
+                    .map_err(|e| other(anyhow::anyhow!("sending job {id}: {e:?}")))?;
+            }
+            if started.elapsed() > Duration::from_secs(60) {
+                return Err(other(anyhow::anyhow!(
+                    "no job server on /dem/{}/jobs after 60 s",
+                    self.run
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let mut last_check = Instant::now();
+        loop {
+            match pending.receive() {
+                Ok(Some(r)) => {
+                    let result = *r.payload();
+                    return self.answer(&name, &result);
+                }
+                Ok(None) => {}
+                Err(e) => return Err(other(anyhow::anyhow!("receiving job {id}: {e:?}"))),
+            }
+            if last_check.elapsed() > Duration::from_millis(100) {
+                last_check = Instant::now();
+                self.check_sim()?;
+                // a servo that died alone is replaced; the simulator waits for it
+                if let Some(c) = self.servo.as_mut()
+                    && !matches!(c.try_wait(), Ok(None))
+                {
+                    self.servo = None;
+                    self.ensure_servo(servo).map_err(other)?;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    fn client_servers(&self) -> usize {
+        self.node.try_cleanup_dead_nodes();
+        match dem_bus::jobs::service(&self.node, &self.run) {
+            Ok(s) => s.dynamic_config().number_of_servers(),
+            Err(_) => 0,
+        }
+    }
+
+    fn check_sim(&mut self) -> Result<(), JobError> {
+        let worker = self.index;
+        match self.sim.as_mut().map(Child::try_wait) {
+            Some(Ok(None)) => Ok(()),
+            Some(Ok(Some(status))) => Err(JobError::WorkerDied {
+                worker,
+                status: status.to_string(),
+            }),
+            Some(Err(e)) => Err(JobError::WorkerDied {
+                worker,
+                status: e.to_string(),
+            }),
+            None => Err(JobError::WorkerDied {
+                worker,
+                status: "not running".into(),
+            }),
+        }
+    }
+
+    fn answer(&self, job: &str, r: &JobResult) -> Result<Answer, JobError> {
+        let worker = self.index;
+        let status = JobStatus::try_from(r.status).map_err(|e| JobError::Other {
+            worker,
+            source: anyhow::anyhow!("job result: {e}"),
+        })?;
+        let text = r.detail().unwrap_or("<detail not UTF-8>").to_string();
+        match status {
+            JobStatus::Ok | JobStatus::NotConverged => {
+                let detail = serde_json::from_str(&text).unwrap_or(serde_json::Value::String(text));
+                Ok(Answer { status, detail })
+            }
+            other => Err(JobError::Failed {
+                worker,
+                job: job.to_string(),
+                status: format!("{other:?}"),
+                detail: text,
+            }),
+        }
+    }
+
+    /// Stops the worker's processes (shutdown job first, then signals).
+    pub fn shutdown(mut self) {
+        if self.sim.is_some()
+            && self.client_servers() > 0
+            && let Ok(req) = Job::Shutdown.request(u64::MAX)
+            && let Ok(p) = self.client.send_copy(req)
+        {
+            let t = Instant::now();
+            while t.elapsed() < Duration::from_secs(2) {
+                if let Ok(Some(_)) = p.receive() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+        stop(&mut self.sim);
+        stop(&mut self.servo);
+        stop(&mut self.recorder);
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        stop(&mut self.sim);
+        stop(&mut self.servo);
+        stop(&mut self.recorder);
+    }
+}
