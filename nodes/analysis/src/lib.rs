@@ -16,6 +16,7 @@
 //! are deterministic (sequential, no hash-map iteration in the numerics): bit-identical run
 //! to run. The crate does not depend on the engine.
 
+#![warn(missing_docs)]
 // Index loops over 3x3 matrices and DOF vectors read like the formulas they implement.
 #![allow(clippy::needless_range_loop)]
 

@@ -274,10 +274,11 @@ fn rattlers_removed_recursively() {
     );
 }
 
-/// A periodic chain of N disks along x, disconnected from a rigid lattice: N + 1 floppy modes
-/// (N - 1 + 2 from the chain: its ux are tied, but uy and theta only by N tangential
-/// constraints, plus its translation relative to the lattice in x... counted: 3N DOFs,
-/// rank 2N - 1). Reported with the chain's particles; C computed on the rest agrees with the
+/// A periodic chain of N disks along x, disconnected from a rigid lattice. Its 3N DOFs are
+/// constrained by N normal conditions (the u_x differences around the ring: rank N - 1) and N
+/// tangential ones (`u_y,k+1 - u_y,k = R (theta_k + theta_k+1)`: rank N), so it has
+/// 3N - (2N - 1) = N + 1 floppy modes (among them its rigid translation relative to the
+/// lattice). Reported with the chain's particles; C computed on the rest agrees with the
 /// dense pseudo-inverse; with FloppyPolicy::Error a clear error.
 #[test]
 fn floppy_chain_detected() {
@@ -353,4 +354,29 @@ fn floppy_chain_detected() {
         matches!(err, AnalysisError::SingularStiffness { .. }),
         "{err}"
     );
+}
+
+/// Networks thinned until they have floppy modes (every 3rd contact dropped): the sparse
+/// subspace iteration finds as many modes as the dense eigen-decomposition, on the same
+/// particles, and the condensed C agree to 1e-8 (not 1e-10: the thinned networks also have
+/// soft non-floppy modes, generalised eigenvalue ~1e-6, and the dense eigenvector errors
+/// scale as eps/lambda_min ~ 3e-10).
+#[test]
+fn floppy_counts_agree_with_dense() {
+    let mut total = 0;
+    for seed in 0..6 {
+        let net = disordered(8, 8, 100 + seed, 0.05, 0.05, 0.04, 3);
+        let s = stiffness(&net, &StiffnessOptions::default()).unwrap();
+        let d = stiffness_dense(&net, &StiffnessOptions::default()).unwrap();
+        assert_eq!(s.floppy_modes.len(), d.floppy_modes.len(), "seed {seed}");
+        assert_eq!(s.floppy_particles(), d.floppy_particles(), "seed {seed}");
+        assert!(
+            rel_diff(&s.c, &d.c) < 1e-8,
+            "seed {seed}: {:?} vs {:?}",
+            s.c,
+            d.c
+        );
+        total += s.floppy_modes.len();
+    }
+    assert!(total > 0, "the thinned networks should have floppy modes");
 }
