@@ -109,6 +109,10 @@ pub enum Job {
         result: PathBuf,
         /// The equilibrated lab.
         checkpoint: PathBuf,
+        /// The contact-network snapshot of the equilibrated lab (a
+        /// `dem_analysis::network::NetworkSnapshot` as JSON), also published on the snapshot
+        /// topics.
+        network: PathBuf,
     },
     /// One stress probe from the node's lab (load the investigation point first): the
     /// [`ProbeRecord`] goes to `result` (a `probe_result` envelope). A probe out of budget is
@@ -313,8 +317,10 @@ impl Job {
                 max_steps,
                 result,
                 checkpoint,
+                network,
                 ..
             } => {
+                nonempty("network", network)?;
                 nonempty("result", result)?;
                 nonempty("checkpoint", checkpoint)?;
                 criteria.validate().map_err(|e| sim_err("criteria", e))?;

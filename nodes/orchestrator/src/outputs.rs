@@ -63,6 +63,12 @@ pub fn write_all(
          converged,steps,ramp_steps,wall_s,force,torque,stress,kinetic\n",
     );
     let mut points = Vec::new();
+    let mut probes_json = Vec::new();
+    let rel = |path: std::path::PathBuf| -> std::path::PathBuf {
+        path.strip_prefix(&layout.root)
+            .map(std::path::Path::to_path_buf)
+            .unwrap_or(path)
+    };
     for (i, ratio_target) in r.stress_ratios.iter().enumerate() {
         let fork = forks.iter().find(|f| f.0 == i);
         let hold: Option<HoldOutcome> = dem_sim::checkpoint::load(&layout.hold(i), HOLD_KIND).ok();
@@ -81,6 +87,22 @@ pub fn write_all(
                 continue;
             };
             let o = &rec.outcome;
+            probes_json.push(json!({
+                "id": key.id(),
+                "point": i,
+                "direction": key.direction,
+                "level": key.level,
+                "large_set": key.large,
+                "dsigma": rec.spec.dsigma,
+                "deps": o.deps,
+                "converged": o.converged,
+                "steps": o.steps,
+                "ramp_steps": o.ramp_steps,
+                "wall_seconds": rec.wall_seconds,
+                "stress_start": o.stress_start,
+                "stress_end": o.stress_end,
+                "file": rel(layout.probe(key)),
+            }));
             let angle = f64::from(key.direction) * 360.0 / f64::from(r.probes.directions);
             let _ = writeln!(
                 csv,
@@ -111,10 +133,11 @@ pub fn write_all(
             "reached": fork.is_some(),
             "fork_step": fork.map(|f| f.1),
             "stress_ratio": fork.map(|f| f.2),
-            "fork_checkpoint": fork.map(|_| layout.fork(i)),
-            "checkpoint": hold.as_ref().map(|_| layout.point(i)),
+            "fork_checkpoint": fork.map(|_| rel(layout.fork(i))),
+            "checkpoint": hold.as_ref().map(|_| rel(layout.point(i))),
+            "network": hold.as_ref().map(|_| rel(layout.network(i))),
             "hold": hold.as_ref().map(|h| json!({
-                "file": layout.hold(i),
+                "file": rel(layout.hold(i)),
                 "converged": h.converged,
                 "steps": h.steps,
                 "creep": h.creep,
@@ -129,10 +152,15 @@ pub fn write_all(
         }));
     }
     write_atomic(&layout.path("probes.csv"), &csv)?;
+    write_atomic(
+        &layout.path("probes.json"),
+        &serde_json::to_string_pretty(&probes_json)?,
+    )?;
     let biaxial = journal.detail("biaxial");
     let mcap: Vec<_> = (0..r.workers)
         .map(|k| layout.mcap(&format!("{}_w{k}", r.name)))
         .filter(|p| p.exists())
+        .map(rel)
         .collect();
     let manifest = json!({
         "name": r.name,
@@ -147,16 +175,20 @@ pub fn write_all(
         "peak_stress_ratio": biaxial.and_then(|b| b.get("peak_ratio")),
         "points": points,
         "files": {
-            "journal": layout.journal(),
-            "loading_curve_csv": layout.path("loading_curve.csv"),
-            "loading_curve": layout.curve(),
-            "probes_csv": layout.path("probes.csv"),
-            "probes_dir": layout.path("probes"),
-            "prepared_checkpoint": layout.prepared(),
-            "biaxial_end_checkpoint": layout.biaxial_end(),
+            "journal": rel(layout.journal()),
+            "loading_curve_csv": "loading_curve.csv",
+            "loading_curve": rel(layout.curve()),
+            "probes_csv": "probes.csv",
+            "probes_json": "probes.json",
+            "probes_dir": "probes",
+            "prepared_checkpoint": rel(layout.prepared()),
+            "biaxial_end_checkpoint": rel(layout.biaxial_end()),
             "mcap": mcap,
-            "logs": layout.logs(),
+            "logs": rel(layout.logs()),
         },
+        "pressure": r.preparation.scale.pressure,
+        "kn": r.preparation.kappa * r.preparation.scale.pressure,
+        "kt": r.preparation.kappa * r.preparation.kt_over_kn * r.preparation.scale.pressure,
         "warnings": r.warnings,
     });
     write_atomic(

@@ -93,6 +93,10 @@ impl Layout {
     pub fn hold(&self, i: usize) -> PathBuf {
         self.path(&format!("points/point_p{i}.hold.json"))
     }
+    /// The contact network of the equilibrated point `i`.
+    pub fn network(&self, i: usize) -> PathBuf {
+        self.path(&format!("points/point_p{i}.network.json"))
+    }
     /// The loading curve (envelope).
     pub fn curve(&self) -> PathBuf {
         self.path("loading_curve.json")
@@ -220,6 +224,7 @@ pub fn ready_jobs(
                         check_every: r.hold_check_every,
                         result: layout.hold(i),
                         checkpoint: layout.point(i),
+                        network: layout.network(i),
                     },
                 ],
                 servo: servo.clone(),

@@ -601,6 +601,7 @@ fn run_job(
             check_every,
             result,
             checkpoint,
+            network,
         } => {
             let Some(l) = lab.as_mut() else {
                 return Ok(no_lab("hold_point"));
@@ -610,6 +611,11 @@ fn run_job(
                 l.hold_investigation_point(&mut ctl, &criteria, max_steps, check_every)?;
             checkpoint::save(&result, &outcome, dem_bus::jobs::HOLD_KIND)?;
             checkpoint::save(&checkpoint, l, LAB_CHECKPOINT)?;
+            dem_bus::snapshot::write_network(&network, &l.sim)?;
+            // the live analysis sees the network on the snapshot topics
+            if let Err(e) = publish_snapshot(stage, node, run, l) {
+                eprintln!("dem-sim: snapshot of the investigation point not published: {e:#}");
+            }
             Ok(Outcome {
                 status: if outcome.converged {
                     JobStatus::Ok
