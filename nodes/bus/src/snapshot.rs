@@ -199,6 +199,37 @@ impl SnapshotPublishers {
     }
 }
 
+/// The contact-network snapshot of `state` for the analysis: every disk and every
+/// force-carrying contact, with the contact stiffnesses and friction of the law.
+pub fn network_snapshot(state: &SimState) -> dem_analysis::network::NetworkSnapshot {
+    dem_analysis::network::NetworkSnapshot::from_records(
+        state.step,
+        cell_matrix(&state.cell.h),
+        state.law.kn,
+        state.law.kt,
+        state.law.mu,
+        &particle_records(state),
+        &contact_records(state),
+    )
+}
+
+/// Writes [`network_snapshot`] of `state` as JSON to `path` atomically (temporary file, fsync,
+/// rename).
+pub fn write_network(path: &std::path::Path, state: &SimState) -> Result<()> {
+    use std::io::Write;
+    let text = serde_json::to_string(&network_snapshot(state)).context("serialising a network")?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let tmp = path.with_extension("tmp");
+    let mut f =
+        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    f.write_all(text.as_bytes())
+        .and_then(|_| f.sync_all())
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -263,35 +294,4 @@ mod tests {
         s.neighbors.ftan[k] = 0.5 * bound;
         assert_eq!(contact_records(s)[0].sliding, 0);
     }
-}
-
-/// The contact-network snapshot of `state` for the analysis: every disk and every
-/// force-carrying contact, with the contact stiffnesses and friction of the law.
-pub fn network_snapshot(state: &SimState) -> dem_analysis::network::NetworkSnapshot {
-    dem_analysis::network::NetworkSnapshot::from_records(
-        state.step,
-        cell_matrix(&state.cell.h),
-        state.law.kn,
-        state.law.kt,
-        state.law.mu,
-        &particle_records(state),
-        &contact_records(state),
-    )
-}
-
-/// Writes [`network_snapshot`] of `state` as JSON to `path` atomically (temporary file, fsync,
-/// rename).
-pub fn write_network(path: &std::path::Path, state: &SimState) -> Result<()> {
-    use std::io::Write;
-    let text = serde_json::to_string(&network_snapshot(state)).context("serialising a network")?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let tmp = path.with_extension("tmp");
-    let mut f =
-        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    f.write_all(text.as_bytes())
-        .and_then(|_| f.sync_all())
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
 }
