@@ -1,0 +1,277 @@
+//! End-to-end campaigns in separate processes: the orchestrator, and per worker a `dem-sim`
+//! and a `dem-servo` in lock step over iceoryx2 (and a recorder). A 200-disk A4 specimen, one
+//! investigation point at sigma22/sigma11 = 1.2, 4 directions x 2 levels and a control probe.
+//!
+//! One test runs the sequence, because every part compares with the first run:
+//! 1. two workers, uninterrupted: signs, homogeneity in an unloading direction, control probe;
+//! 2. one worker: every probe bit-identical (independent of the order and of the worker);
+//! 3. the orchestrator killed (SIGKILL) with some probes done, then resumed: bit-identical, and
+//!    the journal shows that no finished job ran again; the workers exit with it;
+//! 4. a worker's simulator killed while it runs a probe: the job is re-queued, the campaign
+//!    completes bit-identically.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use dem_tests::{Child, node_binary, process_exists};
+use serde_json::Value;
+
+fn campaign(dir: &Path, name: &str, workers: usize) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let text = format!(
+        r#"
+name = "{name}"
+family = "A4"
+output = "out_{name}"
+
+[specimen]
+particles = 200
+seed = 3
+
+[investigation]
+stress_ratios = [1.2]
+
+[probes]
+directions = 4
+levels = [1, 2]
+
+[run]
+workers = {workers}
+oversubscribe = true
+record = false
+"#
+    );
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn orchestrator(path: &Path) -> Child {
+    let exe = PathBuf::from(env!("CARGO_BIN_EXE_dem-orchestrator"));
+    // the node binaries must sit next to it
+    for node in ["dem-sim", "dem-servo"] {
+        node_binary(node);
+    }
+    Child::spawn(&exe, &[path.to_str().unwrap(), "--quiet"])
+}
+
+fn run_to_end(path: &Path) -> Value {
+    let (ok, out) = orchestrator(path).finish(Duration::from_secs(600));
+    assert!(ok, "orchestrator failed: {out}");
+    let last = out.lines().last().unwrap_or_default();
+    let summary: Value = serde_json::from_str(last).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert_eq!(summary["complete"], true, "{summary}");
+    summary
+}
+
+fn journal(out: &Path) -> Option<Value> {
+    let text = std::fs::read_to_string(out.join("journal.json")).ok()?;
+    let v: Value = serde_json::from_str(&text).ok()?;
+    Some(v["payload"].clone())
+}
+
+/// The probes of a run by id: (deps bits, converged).
+fn probes(out: &Path) -> std::collections::BTreeMap<String, ([u64; 3], bool)> {
+    let text = std::fs::read_to_string(out.join("probes.json")).unwrap();
+    let v: Value = serde_json::from_str(&text).unwrap();
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            let d = &p["deps"];
+            let bits = [0, 1, 2].map(|k| d[k].as_f64().unwrap().to_bits());
+            (
+                p["id"].as_str().unwrap().to_string(),
+                (bits, p["converged"].as_bool().unwrap()),
+            )
+        })
+        .collect()
+}
+
+fn deps(out: &Path, id: &str) -> [f64; 3] {
+    probes(out)[id].0.map(f64::from_bits)
+}
+
+fn norm(d: [f64; 3]) -> f64 {
+    d[0].hypot(d[1])
+}
+
+fn done_probes(j: &Value) -> usize {
+    j["entries"]
+        .as_object()
+        .map(|m| {
+            m.iter()
+                .filter(|(id, e)| id.starts_with("probe_") && e["status"] == "done")
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !cond() {
+        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn sim_pids(out: &Path, name: &str, workers: usize) -> Vec<u32> {
+    (0..workers)
+        .filter_map(|k| {
+            std::fs::read_to_string(out.join(format!("logs/{name}_w{k}.sim.pid")))
+                .ok()?
+                .trim()
+                .parse()
+                .ok()
+        })
+        .collect()
+}
+
+#[test]
+fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
+    let dir = std::env::temp_dir().join(format!("dem_campaign_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let tag = std::process::id();
+
+    // 1. two workers
+    let name_a = format!("ca{tag}");
+    let out_a = dir.join(format!("out_{name_a}"));
+    run_to_end(&campaign(&dir, &name_a, 2));
+    let a = probes(&out_a);
+    assert_eq!(a.len(), 9, "{a:?}");
+    assert!(a.values().all(|(_, c)| *c), "every probe converges: {a:?}");
+    // signs: dsigma11 > 0 compresses along 1, dsigma22 > 0 along 2 (compression positive)
+    let d0 = deps(&out_a, "p0_d00_k01");
+    let d1 = deps(&out_a, "p0_d01_k01");
+    assert!(d0[0] > 0.0 && d0[1] < 0.0, "{d0:?}");
+    assert!(d1[1] > 0.0 && d1[0] < 0.0, "{d1:?}");
+    // direction 3 (dsigma22 < 0) unloads the axial stress: doubling the amplitude doubles deps
+    let u1 = deps(&out_a, "p0_d03_k01");
+    let u2 = deps(&out_a, "p0_d03_k02");
+    let ratio = norm(u2) / norm(u1);
+    assert!(
+        (1.9..=2.1).contains(&ratio),
+        "unloading homogeneity {ratio}"
+    );
+    assert!(u1[1] < 0.0, "{u1:?}");
+    // the control probe only sees creep and noise: far below a level-1 response
+    let c = deps(&out_a, "p0_control");
+    assert!(norm(c) < 0.01 * norm(u1), "control {c:?} vs level 1 {u1:?}");
+    let manifest: Value =
+        serde_json::from_str(&std::fs::read_to_string(out_a.join("campaign.json")).unwrap())
+            .unwrap();
+    assert_eq!(manifest["points"][0]["reached"], true);
+    assert_eq!(manifest["points"][0]["hold"]["converged"], true);
+    assert_eq!(manifest["points"][0]["probes"]["done"], 9);
+    for f in [
+        "loading_curve.csv",
+        "probes.csv",
+        "probes.json",
+        "points/point_p0.network.json",
+    ] {
+        assert!(out_a.join(f).exists(), "{f}");
+    }
+
+    // 2. one worker: same bits
+    let name_b = format!("cb{tag}");
+    let out_b = dir.join(format!("out_{name_b}"));
+    run_to_end(&campaign(&dir, &name_b, 1));
+    assert_eq!(probes(&out_b), a, "one worker vs two");
+
+    // 3. kill the orchestrator once some probes are done, then resume
+    let name_c = format!("cc{tag}");
+    let out_c = dir.join(format!("out_{name_c}"));
+    let path_c = campaign(&dir, &name_c, 2);
+    let mut first = orchestrator(&path_c);
+    wait_for("3 finished probes", Duration::from_secs(300), || {
+        journal(&out_c).is_some_and(|j| done_probes(&j) >= 3)
+    });
+    let pids = sim_pids(&out_c, &name_c, 2);
+    first.kill();
+    let before = journal(&out_c).unwrap();
+    let done_before: Vec<String> = before["entries"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(_, e)| e["status"] == "done")
+        .map(|(id, _)| id.clone())
+        .collect();
+    assert!(done_before.len() < 12, "killed too late: {done_before:?}");
+    // the workers follow their supervisor
+    wait_for("the workers to exit", Duration::from_secs(10), || {
+        pids.iter().all(|p| !process_exists(*p))
+    });
+    run_to_end(&path_c);
+    assert_eq!(probes(&out_c), a, "resumed vs uninterrupted");
+    let after = journal(&out_c).unwrap();
+    assert_eq!(after["sessions"], 2);
+    for id in &done_before {
+        let attempts = after["entries"][id]["attempts"].as_array().unwrap();
+        assert_eq!(attempts.len(), 1, "{id} ran again: {attempts:?}");
+        assert_eq!(attempts[0]["session"], 1, "{id}");
+    }
+    let resumed = after["entries"]
+        .as_object()
+        .unwrap()
+        .values()
+        .filter(|e| {
+            e["attempts"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|a| a["session"] == 2)
+        })
+        .count();
+    assert!(resumed > 0, "the resume ran nothing");
+
+    // 4. kill a worker's simulator while it runs a probe
+    let name_d = format!("cd{tag}");
+    let out_d = dir.join(format!("out_{name_d}"));
+    let path_d = campaign(&dir, &name_d, 2);
+    let run = orchestrator(&path_d);
+    let mut killed = None;
+    wait_for(
+        "a probe running on worker 0",
+        Duration::from_secs(300),
+        || {
+            let Some(j) = journal(&out_d) else {
+                return false;
+            };
+            let running = j["entries"].as_object().unwrap().iter().any(|(id, e)| {
+                id.starts_with("probe_")
+                    && e["status"] == "running"
+                    && e["attempts"]
+                        .as_array()
+                        .and_then(|a| a.last())
+                        .is_some_and(|a| a["worker"] == 0 && a["outcome"] == "running")
+            });
+            if running && let Some(&pid) = sim_pids(&out_d, &name_d, 2).first() {
+                let _ = std::process::Command::new("kill")
+                    .args(["-KILL", &pid.to_string()])
+                    .status();
+                killed = Some(pid);
+                return true;
+            }
+            false
+        },
+    );
+    assert!(killed.is_some());
+    let (ok, out) = run.finish(Duration::from_secs(600));
+    assert!(ok, "{out}");
+    let summary: Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["complete"], true, "{summary}");
+    assert!(
+        summary["worker_restarts"].as_u64().unwrap() >= 1,
+        "{summary}"
+    );
+    let j = journal(&out_d).unwrap();
+    let died = j["entries"]
+        .as_object()
+        .unwrap()
+        .values()
+        .flat_map(|e| e["attempts"].as_array().unwrap().iter())
+        .any(|a| a["outcome"].as_str().unwrap().starts_with("worker died"));
+    assert!(died, "no attempt recorded the death");
+    assert_eq!(probes(&out_d), a, "with a worker death vs without");
+    let _ = std::fs::remove_dir_all(&dir);
+}
