@@ -8,6 +8,13 @@
 //!   Cholesky factorisation (faer), plus a dense cross-check.
 //! - [`plastic`]: `deps_P = deps - S dsigma` per probe, noise floor, flow direction `pi`,
 //!   yield normal `xi`, plastic modulus `E_P` and the linear range of amplitudes.
+//! - [`input`]: what the analysis of a campaign needs ([`RunInput`]: manifest fields, a network
+//!   per investigation point, the probes), read from a run directory by
+//!   [`RunInput::from_dir`] or built by another source (live subscriber, MCAP replay).
+//! - [`run`]: the analysis of a campaign ([`analyse`], [`analyse_run`]) and its outputs
+//!   ([`write_outputs`]: `summary.json`, `probes_analysis.csv`, figures, `report.md`).
+//! - [`figures`]: the paper's figures as SVG (plotters) and PNG (resvg, embedded font).
+//! - [`report`]: the Markdown report.
 //!
 //! Conventions: lengths in the mean diameter d, forces per unit length of disk, stresses and
 //! stiffnesses C in force/length. Stress and strain are **compression positive**, components
@@ -21,15 +28,24 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod error;
+pub mod figures;
+pub mod input;
 pub mod network;
 pub mod plastic;
+pub mod report;
+pub mod run;
 pub mod stiffness;
 
 pub use error::AnalysisError;
+pub use input::{LoadingCurve, PointInput, ProbeInput, RunInput, RunMeta};
 pub use network::{Contact, NetworkSnapshot, Particle};
 pub use plastic::{
     FlowDirection, LinearRange, PlasticAnalysis, PlasticOptions, ProbeResult, ProbeSample,
     YieldFit, analyse_probes,
+};
+pub use run::{
+    Outputs, PointAnalysis, PointSummary, RunAnalysis, Summary, analyse, analyse_run, analyse_with,
+    write_outputs,
 };
 pub use stiffness::{
     Assembly, FloppyMode, FloppyPolicy, GeometricEffect, Rattlers, Stiffness, StiffnessOptions,
