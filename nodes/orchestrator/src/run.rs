@@ -137,6 +137,17 @@ pub fn servo_args(r: &Resolved, compression: bool) -> Result<ServoArgs> {
     })
 }
 
+/// Digest of what a campaign computes: the resolved campaign without the settings that do not
+/// change a single result (number of workers, recording, warnings), so a campaign can be
+/// resumed with another number of workers.
+pub fn identity_digest(r: &Resolved) -> String {
+    let mut id = r.clone();
+    id.workers = 0;
+    id.record = false;
+    id.warnings.clear();
+    dem_sim::checkpoint::digest(&id)
+}
+
 /// The forks the biaxial job reached, `(index, step, ratio)`.
 pub fn forks_reached(journal: &Journal) -> Vec<(usize, u64, f64)> {
     let Some(d) = journal.detail("biaxial") else {
@@ -343,7 +354,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
         std::fs::create_dir_all(layout.path(dir))
             .with_context(|| format!("creating {}", layout.path(dir).display()))?;
     }
-    let digest = dem_sim::checkpoint::digest(r);
+    let digest = identity_digest(r);
     let mut journal = Journal::open(&layout.journal(), &digest)?;
     journal.save(&layout.journal())?;
     for w in &r.warnings {

@@ -172,6 +172,67 @@ fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
         assert!(out_a.join(f).exists(), "{f}");
     }
 
+    // an isotropic probe on the isotropic (prepared) state, run by a worker of its own
+    let resolved = dem_orchestrator::campaign::CampaignFile::load(&dir.join(format!("{name_a}.toml")))
+        .unwrap()
+        .resolve()
+        .unwrap();
+    let servo = dem_orchestrator::run::servo_args(&resolved, false).unwrap();
+    let bin_dir = node_binary("dem-sim").parent().unwrap().to_path_buf();
+    let mut worker = dem_orchestrator::worker::Worker::start(
+        &format!("iso{tag}"),
+        0,
+        &bin_dir,
+        &dir.join("iso_logs"),
+        None,
+    )
+    .unwrap();
+    let load = dem_bus::jobs::Job::LoadCheckpoint {
+        path: out_a.join("checkpoints/prepared.ckpt.json"),
+    };
+    worker.run(&load, &servo).unwrap();
+    let mut spec = resolved.probe_spec(&dem_orchestrator::campaign::ProbeKey {
+        point: 0,
+        direction: 0,
+        level: 2,
+        large: false,
+    });
+    // the 45 deg probe of level 2: 4e-3 P on each component
+    let p = resolved.preparation.scale.pressure;
+    spec.dsigma = [4e-3 * p, 4e-3 * p, 0.0];
+    let result = dir.join("iso_probe.json");
+    let answer = worker
+        .run(&dem_bus::jobs::Job::Probe { spec, result: result.clone() }, &servo)
+        .unwrap();
+    worker.shutdown();
+    let rec: dem_bus::jobs::ProbeRecord =
+        dem_sim::checkpoint::load(&result, dem_bus::jobs::PROBE_KIND).unwrap();
+    let iso = rec.outcome.deps;
+    assert!(rec.outcome.converged, "{answer:?}");
+    let anisotropy = (iso[0] - iso[1]).abs() / (0.5 * (iso[0] + iso[1]));
+    eprintln!("isotropic probe: deps {iso:?}, |e11 - e22| / mean = {anisotropy:.4}");
+    assert!(iso[0] > 0.0 && iso[1] > 0.0);
+    // 200 disks: the fabric of a finite isotropic specimen is isotropic to a few per cent
+    // (measured 0.8%)
+    assert!(anisotropy < 0.03, "isotropic probe gives e11 = {}, e22 = {}", iso[0], iso[1]);
+
+    // the unloading probe is elastic: deps agrees with S dsigma of the contact network
+    let network: dem_analysis::network::NetworkSnapshot = serde_json::from_str(
+        &std::fs::read_to_string(out_a.join("points/point_p0.network.json")).unwrap(),
+    )
+    .unwrap();
+    let stiff = dem_analysis::stiffness::stiffness(&network, &Default::default()).unwrap();
+    let ds = resolved.dsigma(&dem_orchestrator::campaign::ProbeKey {
+        point: 0,
+        direction: 3,
+        level: 1,
+        large: false,
+    });
+    let de = stiff.elastic_strain(ds);
+    let err = (de[0] - u1[0]).hypot(de[1] - u1[1]) / norm(u1);
+    eprintln!("unloading probe: deps {u1:?}, S dsigma {de:?}, relative difference {err:.4}");
+    assert!(err < 0.05, "unloading probe vs elastic prediction: {err}");
+
     // 2. one worker: same bits
     let name_b = format!("cb{tag}");
     let out_b = dir.join(format!("out_{name_b}"));
