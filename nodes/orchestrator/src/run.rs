@@ -138,13 +138,15 @@ pub fn servo_args(r: &Resolved, compression: bool) -> Result<ServoArgs> {
 }
 
 /// Digest of what a campaign computes: the resolved campaign without the settings that do not
-/// change a single result (number of workers, recording, warnings), so a campaign can be
+/// change a single result (number of workers, recording, warnings, the spelling of the output
+/// path), so a campaign can be
 /// resumed with another number of workers.
 pub fn identity_digest(r: &Resolved) -> String {
     let mut id = r.clone();
     id.workers = 0;
     id.record = false;
     id.warnings.clear();
+    id.output = PathBuf::new();
     dem_sim::checkpoint::digest(&id)
 }
 
@@ -300,6 +302,7 @@ fn worker_thread(
     rx: mpsc::Receiver<ToWorker>,
     tx: mpsc::Sender<FromWorker>,
     pid_file: PathBuf,
+    stop: Arc<AtomicBool>,
 ) {
     let write_pid = |w: &Worker| {
         if let Some(pid) = w.sim_pid() {
@@ -315,13 +318,17 @@ fn worker_thread(
         let mut answers = Vec::new();
         let mut result = Ok(());
         for sim_job in &job.jobs {
-            match worker.run(sim_job, &job.servo) {
+            match worker.run_until(sim_job, &job.servo, &stop) {
                 Ok(a) => answers.push(a),
                 Err(e) => {
                     result = Err(e);
                     break;
                 }
             }
+        }
+        if let Err(JobError::Interrupted { .. }) = &result {
+            worker.abandon();
+            return;
         }
         if let Err(JobError::WorkerDied { .. }) = &result {
             if let Err(e) = worker.restart() {
@@ -374,13 +381,14 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
         let pid_file = layout.logs().join(format!("{}_w{k}.sim.pid", r.name));
         let (name, bin_dir, logs) = (r.name.clone(), opts.bin_dir.clone(), layout.logs());
         let (up_tx, up_rx) = mpsc::channel::<Result<()>>();
+        let stop_worker = stop.clone();
         senders.push(tx);
         // iceoryx2 ports stay in the thread that made them
         threads.push(std::thread::spawn(move || {
             match Worker::start(&name, k, &bin_dir, &logs, record) {
                 Ok(worker) => {
                     let _ = up_tx.send(Ok(()));
-                    worker_thread(worker, rx, res, pid_file);
+                    worker_thread(worker, rx, res, pid_file, stop_worker);
                 }
                 Err(e) => {
                     let _ = up_tx.send(Err(e));
@@ -461,6 +469,15 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
                     // stays `running` with a finished attempt: dispatched again
                     journal.finish(&msg.id, Status::Running, &text, None);
                 }
+            }
+            Err(JobError::Interrupted { .. }) => {
+                // stays `running`: dispatched again on resume
+            }
+            Err(e) if stop.load(Ordering::Relaxed) => {
+                // a job that a signal broke (Ctrl-C reaches the workers too) runs again on
+                // resume: it is not a failure of the job
+                progress.note(&format!("{}: stopped by the signal ({e})", msg.id));
+                journal.finish(&msg.id, Status::Running, "interrupted by a signal", None);
             }
             Err(e) => {
                 let text = format!("failed: {e}");

@@ -54,6 +54,12 @@ pub enum JobError {
         /// The simulator's detail.
         detail: String,
     },
+    /// The orchestrator is stopping: the job was abandoned (it runs again on resume).
+    #[error("worker {worker}: job abandoned, the orchestrator is stopping")]
+    Interrupted {
+        /// Worker index.
+        worker: usize,
+    },
     /// Transport or process management trouble.
     #[error("worker {worker}: {source:#}")]
     Other {
@@ -102,8 +108,12 @@ fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child> {
         .open(log)
         .with_context(|| format!("opening log {}", log.display()))?;
     let err = out.try_clone().context("cloning a log handle")?;
+    use std::os::unix::process::CommandExt;
     Command::new(bin)
         .args(args)
+        // a process group of its own: a Ctrl-C at the terminal reaches the orchestrator only,
+        // which stops its workers itself (and records their jobs as interrupted, not failed)
+        .process_group(0)
         .env("IOX2_LOG_LEVEL", "error")
         .stdin(Stdio::null())
         .stdout(out)
@@ -249,6 +259,16 @@ impl Worker {
     /// Sends one job and waits for its answer, watching the processes; `servo` is the servo
     /// the job needs.
     pub fn run(&mut self, job: &Job, servo: &ServoArgs) -> Result<Answer, JobError> {
+        self.run_until(job, servo, &std::sync::atomic::AtomicBool::new(false))
+    }
+
+    /// [`Worker::run`], abandoning the job with [`JobError::Interrupted`] once `stop` is set.
+    pub fn run_until(
+        &mut self,
+        job: &Job,
+        servo: &ServoArgs,
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<Answer, JobError> {
         let worker = self.index;
         let other = |source: anyhow::Error| JobError::Other { worker, source };
         self.ensure_servo(servo).map_err(other)?;
@@ -287,6 +307,9 @@ impl Worker {
             }
             if last_check.elapsed() > Duration::from_millis(100) {
                 last_check = Instant::now();
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    return Err(JobError::Interrupted { worker });
+                }
                 self.check_sim()?;
                 // a servo that died alone is replaced; the simulator waits for it
                 if let Some(c) = self.servo.as_mut()
@@ -346,6 +369,14 @@ impl Worker {
                 detail: text,
             }),
         }
+    }
+
+    /// Stops the worker's processes at once (SIGTERM: the simulator stops at its next control
+    /// boundary), without waiting for a job in progress.
+    pub fn abandon(mut self) {
+        stop(&mut self.sim);
+        stop(&mut self.servo);
+        stop(&mut self.recorder);
     }
 
     /// Stops the worker's processes (shutdown job first, then signals).
