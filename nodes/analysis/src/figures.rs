@@ -84,18 +84,26 @@ fn scale_for(max_abs: f64) -> (f64, String) {
     }
 }
 
+fn trim(s: String) -> String {
+    if s.contains('.') && !s.contains('e') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 fn tick(v: &f64) -> String {
     let a = v.abs();
-    if a == 0.0 {
+    if a < 1e-12 {
         "0".into()
     } else if a >= 100.0 {
         format!("{v:.0}")
     } else if a >= 10.0 {
-        format!("{v:.1}")
+        trim(format!("{v:.1}"))
     } else if a >= 1.0 {
-        format!("{v:.2}")
+        trim(format!("{v:.2}"))
     } else if a >= 0.01 {
-        format!("{v:.3}")
+        trim(format!("{v:.3}"))
     } else {
         format!("{v:.1e}")
     }
@@ -345,15 +353,22 @@ fn loading_curve(a: &RunAnalysis) -> Option<Figure> {
             .map_err(de)?
             .label(format!("{name} (biaxial test, σ11 = P)"))
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color(0).stroke_width(2)));
-            for (k, label) in &marks {
+            for (m, (k, label)) in marks.iter().enumerate() {
                 let pt = (x[*k], ys[*k]);
                 c.draw_series(std::iter::once(Circle::new(pt, 5, color(3).filled())))
                     .map_err(de)?;
-                c.draw_series(std::iter::once(Text::new(
-                    format!("{label} (q/p = {:.3})", lc.q_over_p[*k]),
-                    pt,
-                    ("sans-serif", 13).into_font().color(&color(3)),
-                )))
+                // labels offset in pixels, stacked so that close points stay readable
+                c.draw_series(std::iter::once(
+                    EmptyElement::at(pt)
+                        + Text::new(
+                            format!(
+                                "{label}: ε22 = {:.3} %, q/p = {:.3}",
+                                x[*k], lc.q_over_p[*k]
+                            ),
+                            (10, 6 + 16 * m as i32),
+                            ("sans-serif", 13).into_font().color(&color(3)),
+                        ),
+                ))
                 .map_err(de)?;
             }
             legend(&mut c)?;

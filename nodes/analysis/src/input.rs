@@ -93,6 +93,23 @@ pub struct ProbeInput {
     pub deps: [f64; 3],
     /// Whether the probe reached equilibrium (`converged`; false if absent).
     pub converged: bool,
+    /// Engine steps of the probe (`steps`), if given.
+    pub steps: Option<u64>,
+    /// Measured stress at the start of the probe `[11, 22, 12]` (`stress_start`), if given.
+    pub stress_start: Option<[f64; 3]>,
+    /// Measured stress at its end (`stress_end`), if given.
+    pub stress_end: Option<[f64; 3]>,
+}
+
+impl ProbeInput {
+    /// The measured stress increment `stress_end - stress_start`, force/length, if both are
+    /// given and finite. The servo reaches the imposed `dsigma` only within its stress
+    /// tolerance, and `deps` is the response to the measured increment.
+    pub fn measured_dsigma(&self) -> Option<[f64; 3]> {
+        let (a, b) = (self.stress_start?, self.stress_end?);
+        let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        d.iter().all(|x| x.is_finite()).then_some(d)
+    }
 }
 
 /// The loading curve of the biaxial test (columns of `loading_curve.csv`).
@@ -369,6 +386,9 @@ pub fn parse_probes(v: &Value, warnings: &mut Vec<String>) -> Result<Vec<ProbeIn
             converged: key(p, "converged")
                 .and_then(Value::as_bool)
                 .unwrap_or(false),
+            steps: opt_u64(p, "steps"),
+            stress_start: key(p, "stress_start").map(|v| f64x3(Some(v))),
+            stress_end: key(p, "stress_end").map(|v| f64x3(Some(v))),
         });
     }
     Ok(out)

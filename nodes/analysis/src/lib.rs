@@ -44,8 +44,8 @@ pub use plastic::{
     YieldFit, analyse_probes,
 };
 pub use run::{
-    Outputs, PointAnalysis, PointSummary, RunAnalysis, Summary, analyse, analyse_run, analyse_with,
-    write_outputs,
+    AnalysisOptions, Outputs, PointAnalysis, PointSummary, RunAnalysis, Summary, analyse,
+    analyse_run, analyse_run_with, analyse_with, write_outputs,
 };
 pub use stiffness::{
     Assembly, FloppyMode, FloppyPolicy, GeometricEffect, Rattlers, Stiffness, StiffnessOptions,

@@ -26,6 +26,31 @@ pub const SMALL_UNIT: f64 = 2.0 * std::f64::consts::SQRT_2 * 1e-3;
 /// Base amplitude of the large probe set: `2 sqrt(2) P 1e-2` (paper Fig 9).
 pub const LARGE_UNIT: f64 = 2.0 * std::f64::consts::SQRT_2 * 1e-2;
 
+/// Options of the analysis of a campaign.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct AnalysisOptions {
+    /// Options of the stiffness computation (default: the elastic matrix, no geometric term).
+    pub stiffness: StiffnessOptions,
+    /// Options of the probe analysis.
+    pub plastic: PlasticOptions,
+    /// Use the measured stress increment `stress_end - stress_start` of each probe (when every
+    /// probe of the point has it) instead of the imposed `dsigma`, for `deps_E = S dsigma`
+    /// and for `dsigma . xi`. Default true: the servo reaches the imposed increment only
+    /// within its stress tolerance (1e-4 P for probes), a few per cent of a level-1
+    /// increment, and `deps` responds to the measured one.
+    pub measured_dsigma: bool,
+}
+
+impl Default for AnalysisOptions {
+    fn default() -> Self {
+        AnalysisOptions {
+            stiffness: StiffnessOptions::default(),
+            plastic: PlasticOptions::default(),
+            measured_dsigma: true,
+        }
+    }
+}
+
 /// The campaign-level part of the summary.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
@@ -47,10 +72,8 @@ pub struct Summary {
     pub levels: Option<Vec<u32>>,
     /// Whether the campaign finished, if known.
     pub campaign_complete: Option<bool>,
-    /// Options of the stiffness computation.
-    pub stiffness_options: StiffnessOptions,
-    /// Options of the probe analysis.
-    pub plastic_options: PlasticOptions,
+    /// Options of the analysis.
+    pub options: AnalysisOptions,
     /// Per investigation point, in the manifest's order.
     pub points: Vec<PointSummary>,
     /// Probes naming a point that is not in the manifest (ids).
@@ -84,6 +107,12 @@ pub struct PointSummary {
     pub elastic: Option<ElasticSummary>,
     /// Probes of this point: counts and excluded ids.
     pub probes: ProbeCounts,
+    /// Which stress increment the analysis used: `measured` (`stress_end - stress_start`) or
+    /// `nominal` (the imposed `dsigma`).
+    pub dsigma_source: String,
+    /// How far the measured stress increments are from the imposed ones, if measured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stress_control: Option<StressControl>,
     /// Plastic analysis of the small set (levels in `2 sqrt(2) P 1e-3`), if it has probes.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub plastic: Option<PlasticSummary>,
@@ -130,6 +159,21 @@ pub struct ElasticSummary {
     /// Why the geometric variant failed (e.g. indefinite under the pre-stress).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub geometric_error: Option<String>,
+}
+
+/// Measured against imposed stress increments of the analysed probes of a point.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StressControl {
+    /// Largest `|measured - imposed| / P` (components 11, 22, 12).
+    pub max_error_over_p: f64,
+    /// RMS of `|measured - imposed| / P`.
+    pub rms_error_over_p: f64,
+    /// Largest `|measured - imposed| / |imposed|` over the probes with level > 0.
+    pub max_relative_error: f64,
+    /// Steps of the control probe(s) (largest), if known.
+    pub control_steps: Option<u64>,
+    /// Median steps of the probes with level > 0, if known.
+    pub median_probe_steps: Option<u64>,
 }
 
 /// Probe counts of a point.
@@ -256,8 +300,13 @@ pub struct RunAnalysis {
 
 /// Reads a run directory and analyses it: [`RunInput::from_dir`] then [`analyse`].
 pub fn analyse_run(dir: &Path) -> Result<RunAnalysis> {
+    analyse_run_with(dir, &AnalysisOptions::default())
+}
+
+/// [`analyse_run`] with explicit options.
+pub fn analyse_run_with(dir: &Path, opts: &AnalysisOptions) -> Result<RunAnalysis> {
     let input = RunInput::from_dir(dir)?;
-    Ok(analyse(&input))
+    Ok(analyse_with(&input, opts))
 }
 
 fn z_of(contacts: usize, particles: usize) -> f64 {
@@ -348,13 +397,18 @@ fn plastic_set(
     s: &[[f64; 3]; 3],
     pressure: f64,
     opts: &PlasticOptions,
+    measured: bool,
 ) -> (PlasticSummary, SetAnalysis) {
     let samples: Vec<ProbeSample> = probes
         .iter()
         .map(|p| ProbeSample {
             direction: p.direction,
             level: p.level,
-            dsigma: p.dsigma,
+            dsigma: if measured {
+                p.measured_dsigma().unwrap_or(p.dsigma)
+            } else {
+                p.dsigma
+            },
             deps: p.deps,
             converged: p.converged,
         })
@@ -422,13 +476,52 @@ fn plastic_set(
     )
 }
 
+fn stress_control(probes: &[ProbeInput], pressure: f64) -> StressControl {
+    let (mut max, mut sq, mut rel) = (0.0f64, 0.0, 0.0f64);
+    for q in probes {
+        let m = q.measured_dsigma().expect("checked by the caller");
+        let e = ((m[0] - q.dsigma[0]).powi(2)
+            + (m[1] - q.dsigma[1]).powi(2)
+            + (m[2] - q.dsigma[2]).powi(2))
+        .sqrt();
+        max = max.max(e / pressure);
+        sq += (e / pressure).powi(2);
+        let n = (q.dsigma[0].powi(2) + q.dsigma[1].powi(2) + q.dsigma[2].powi(2)).sqrt();
+        if q.level > 0 && n > 0.0 {
+            rel = rel.max(e / n);
+        }
+    }
+    let mut steps: Vec<u64> = probes
+        .iter()
+        .filter(|q| q.level > 0)
+        .filter_map(|q| q.steps)
+        .collect();
+    steps.sort_unstable();
+    StressControl {
+        max_error_over_p: max,
+        rms_error_over_p: if probes.is_empty() {
+            0.0
+        } else {
+            (sq / probes.len() as f64).sqrt()
+        },
+        max_relative_error: rel,
+        control_steps: probes
+            .iter()
+            .filter(|q| q.level == 0)
+            .filter_map(|q| q.steps)
+            .max(),
+        median_probe_steps: steps.get(steps.len() / 2).copied(),
+    }
+}
+
 fn analyse_point(
     p: &PointInput,
     probes: &[&ProbeInput],
     pressure: f64,
-    sopts: &StiffnessOptions,
-    popts: &PlasticOptions,
+    opts: &AnalysisOptions,
+    warnings: &mut Vec<String>,
 ) -> PointAnalysis {
+    let (sopts, popts) = (&opts.stiffness, &opts.plastic);
     let mut counts = ProbeCounts {
         total: probes.len(),
         ..Default::default()
@@ -448,6 +541,25 @@ fn analyse_point(
     }
     counts.analysed = usable.len();
     counts.control = usable.iter().filter(|q| q.level == 0).count();
+    let measured = opts.measured_dsigma
+        && !usable.is_empty()
+        && usable.iter().all(|q| q.measured_dsigma().is_some());
+    if opts.measured_dsigma && !measured && !usable.is_empty() {
+        warnings.push(format!(
+            "point {}: some probes have no stress_start/stress_end: the imposed dsigma is used",
+            p.index
+        ));
+    }
+    let control = measured.then(|| stress_control(&usable, pressure));
+    if let Some(sc) = &control
+        && let (Some(c), Some(m)) = (sc.control_steps, sc.median_probe_steps)
+        && 4 * c < m
+    {
+        warnings.push(format!(
+            "point {}: the control probe ran {c} steps, the probes a median {m}: its noise floor does not measure the drift over a probe's duration",
+            p.index
+        ));
+    }
     let mut summary = PointSummary {
         index: p.index,
         target_stress_ratio: p.target_ratio,
@@ -458,6 +570,8 @@ fn analyse_point(
         error: None,
         elastic: None,
         probes: counts,
+        dsigma_source: if measured { "measured" } else { "nominal" }.into(),
+        stress_control: control,
         plastic: None,
         plastic_large: None,
     };
@@ -497,7 +611,18 @@ fn analyse_point(
         if !set.iter().any(|q| q.level > 0) {
             continue;
         }
-        let (ps, sa) = plastic_set(name, set, &st.s, pressure, popts);
+        let (ps, sa) = plastic_set(name, set, &st.s, pressure, popts, measured);
+        if let Some(r) = &ps.result
+            && r.unloading_rms > 10.0 * r.noise_floor
+        {
+            warnings.push(format!(
+                "point {} ({name} set): the unloading probes (dsigma . xi < 0, elastic by the flow rule) have RMS |deps_P| = {:.2e}, {:.0} x the noise floor {:.2e} of the control probe: the plastic threshold underestimates the measurement error",
+                p.index,
+                r.unloading_rms,
+                r.unloading_rms / r.noise_floor.max(1e-300),
+                r.noise_floor
+            ));
+        }
         if large {
             summary.plastic_large = Some(ps);
         } else {
@@ -511,7 +636,7 @@ fn analyse_point(
             level_unit_over_p: SMALL_UNIT,
             probes: usable.len(),
             error: Some(format!(
-                "no converged probe with level > 0 among the {} probes of point {}",
+                "no analysable probe with level > 0 among the {} probes of point {}",
                 probes.len(),
                 p.index
             )),
@@ -526,21 +651,14 @@ fn analyse_point(
     }
 }
 
-/// Analyses a campaign with the default options of [`stiffness`] and [`analyse_probes`].
+/// Analyses a campaign with [`AnalysisOptions::default`] (the default options of
+/// [`stiffness`] and [`analyse_probes`], measured stress increments).
 pub fn analyse(input: &RunInput) -> RunAnalysis {
-    analyse_with(
-        input,
-        &StiffnessOptions::default(),
-        &PlasticOptions::default(),
-    )
+    analyse_with(input, &AnalysisOptions::default())
 }
 
 /// [`analyse`] with explicit options.
-pub fn analyse_with(
-    input: &RunInput,
-    sopts: &StiffnessOptions,
-    popts: &PlasticOptions,
-) -> RunAnalysis {
+pub fn analyse_with(input: &RunInput, opts: &AnalysisOptions) -> RunAnalysis {
     let pressure = input.meta.pressure;
     let mut warnings = input.warnings.clone();
     let known: Vec<u32> = input.points.iter().map(|p| p.index).collect();
@@ -560,7 +678,7 @@ pub fn analyse_with(
         if probes.is_empty() {
             warnings.push(format!("point {} has no probes", p.index));
         }
-        points.push(analyse_point(p, &probes, pressure, sopts, popts));
+        points.push(analyse_point(p, &probes, pressure, opts, &mut warnings));
     }
     let m = &input.meta;
     RunAnalysis {
@@ -574,8 +692,7 @@ pub fn analyse_with(
             directions: m.directions,
             levels: m.levels.clone(),
             campaign_complete: m.complete,
-            stiffness_options: *sopts,
-            plastic_options: *popts,
+            options: *opts,
             points: points.iter().map(|p| p.summary.clone()).collect(),
             orphan_probes,
             warnings,
@@ -602,11 +719,13 @@ pub fn summary_json(a: &RunAnalysis) -> String {
     s
 }
 
-/// The per-probe table: `deps_E = S dsigma` and `deps_P = deps - deps_E` of every analysed
-/// probe (CSV, deterministic).
+/// The per-probe table: the imposed and the analysed stress increment (measured or imposed,
+/// see [`AnalysisOptions::measured_dsigma`]), `deps`, `deps_E = S dsigma` and
+/// `deps_P = deps - deps_E` of every analysed probe, force/length and strain (CSV,
+/// deterministic).
 pub fn probes_csv(a: &RunAnalysis) -> String {
     let mut out = String::from(
-        "point,set,id,direction,level,dsigma11,dsigma22,dsigma12,deps11,deps22,deps12,deps_e11,deps_e22,deps_e12,deps_p11,deps_p22,deps_p12,norm_p,plastic,dsigma_dot_xi\n",
+        "point,set,id,direction,level,imposed_dsigma11,imposed_dsigma22,imposed_dsigma12,dsigma11,dsigma22,dsigma12,deps11,deps22,deps12,deps_e11,deps_e22,deps_e12,deps_p11,deps_p22,deps_p12,norm_p,plastic,dsigma_dot_xi\n",
     );
     for p in &a.points {
         for s in &p.sets {
@@ -615,12 +734,15 @@ pub fn probes_csv(a: &RunAnalysis) -> String {
                 let q = &s.probes[r.index];
                 let x = r.dsigma[0] * pl.yield_fit.xi[0] + r.dsigma[1] * pl.yield_fit.xi[1];
                 out.push_str(&format!(
-                    "{},{},{},{},{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{},{:e}\n",
+                    "{},{},{},{},{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{},{:e}\n",
                     p.summary.index,
                     s.set,
                     q.id,
                     r.direction,
                     r.level,
+                    q.dsigma[0],
+                    q.dsigma[1],
+                    q.dsigma[2],
                     r.dsigma[0],
                     r.dsigma[1],
                     r.dsigma[2],

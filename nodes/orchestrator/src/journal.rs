@@ -100,6 +100,14 @@ impl Journal {
         Ok(j)
     }
 
+    /// Forgets every job whose id starts with `prefix` (`probe_`, `probe_p1_`, `hold_p0`, ...):
+    /// they run again, and jobs that depend on them keep their results. Returns how many.
+    pub fn forget(&mut self, prefix: &str) -> usize {
+        let before = self.entries.len();
+        self.entries.retain(|id, _| !id.starts_with(prefix));
+        before - self.entries.len()
+    }
+
     /// Writes the journal atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
         dem_sim::checkpoint::save(path, self, JOURNAL_KIND)

@@ -29,6 +29,8 @@ pub struct Options {
     pub progress: bool,
     /// Re-queues of one job after worker deaths before it is marked failed.
     pub max_deaths: usize,
+    /// Journal entries to forget before starting (id prefixes): those jobs run again.
+    pub forget: Vec<String>,
 }
 
 /// What a campaign job is.
@@ -363,7 +365,14 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
     }
     let digest = identity_digest(r);
     let mut journal = Journal::open(&layout.journal(), &digest)?;
+    for prefix in &opts.forget {
+        let n = journal.forget(prefix);
+        eprintln!("dem-orchestrator: forgot {n} job(s) starting with `{prefix}`: they run again");
+    }
     journal.save(&layout.journal())?;
+    // each worker's engine gets an equal share of the cores (rayon threads)
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let engine_threads = (cores / r.workers).max(1);
     for w in &r.warnings {
         eprintln!("dem-orchestrator: warning: {w}");
     }
@@ -385,7 +394,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
         senders.push(tx);
         // iceoryx2 ports stay in the thread that made them
         threads.push(std::thread::spawn(move || {
-            match Worker::start(&name, k, &bin_dir, &logs, record) {
+            match Worker::start(&name, k, &bin_dir, &logs, record, engine_threads) {
                 Ok(worker) => {
                     let _ = up_tx.send(Ok(()));
                     worker_thread(worker, rx, res, pid_file, stop_worker);

@@ -99,9 +99,15 @@ pub struct Worker {
     next_id: u64,
     /// Restarts of the simulator so far.
     pub restarts: u32,
+    /// Threads of the simulator's engine (`RAYON_NUM_THREADS`; results do not depend on it).
+    threads: usize,
 }
 
 fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child> {
+    spawn_with(bin, args, log, &[])
+}
+
+fn spawn_with(bin: &Path, args: &[String], log: &Path, env: &[(&str, String)]) -> Result<Child> {
     let out = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -115,6 +121,7 @@ fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child> {
         // which stops its workers itself (and records their jobs as interrupted, not failed)
         .process_group(0)
         .env("IOX2_LOG_LEVEL", "error")
+        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
         .stdin(Stdio::null())
         .stdout(out)
         .stderr(err)
@@ -149,6 +156,7 @@ impl Worker {
         bin_dir: &Path,
         log_dir: &Path,
         record: Option<PathBuf>,
+        threads: usize,
     ) -> Result<Worker> {
         let run = format!("{campaign}_w{index}");
         std::fs::create_dir_all(log_dir)
@@ -172,6 +180,7 @@ impl Worker {
             client,
             next_id: 1,
             restarts: 0,
+            threads: threads.max(1),
         };
         w.start_sim()?;
         if let Some(path) = w.record.clone() {
@@ -202,7 +211,13 @@ impl Worker {
             format!("sim_{}", self.run),
         ];
         let log = self.log_dir.join(format!("{}.sim.log", self.run));
-        self.sim = Some(spawn(&self.bin_dir.join("dem-sim"), &args, &log)?);
+        let env = [("RAYON_NUM_THREADS", self.threads.to_string())];
+        self.sim = Some(spawn_with(
+            &self.bin_dir.join("dem-sim"),
+            &args,
+            &log,
+            &env,
+        )?);
         Ok(())
     }
 

@@ -173,10 +173,11 @@ fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
     }
 
     // an isotropic probe on the isotropic (prepared) state, run by a worker of its own
-    let resolved = dem_orchestrator::campaign::CampaignFile::load(&dir.join(format!("{name_a}.toml")))
-        .unwrap()
-        .resolve()
-        .unwrap();
+    let resolved =
+        dem_orchestrator::campaign::CampaignFile::load(&dir.join(format!("{name_a}.toml")))
+            .unwrap()
+            .resolve()
+            .unwrap();
     let servo = dem_orchestrator::run::servo_args(&resolved, false).unwrap();
     let bin_dir = node_binary("dem-sim").parent().unwrap().to_path_buf();
     let mut worker = dem_orchestrator::worker::Worker::start(
@@ -185,6 +186,7 @@ fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
         &bin_dir,
         &dir.join("iso_logs"),
         None,
+        1,
     )
     .unwrap();
     let load = dem_bus::jobs::Job::LoadCheckpoint {
@@ -202,7 +204,13 @@ fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
     spec.dsigma = [4e-3 * p, 4e-3 * p, 0.0];
     let result = dir.join("iso_probe.json");
     let answer = worker
-        .run(&dem_bus::jobs::Job::Probe { spec, result: result.clone() }, &servo)
+        .run(
+            &dem_bus::jobs::Job::Probe {
+                spec,
+                result: result.clone(),
+            },
+            &servo,
+        )
         .unwrap();
     worker.shutdown();
     let rec: dem_bus::jobs::ProbeRecord =
@@ -214,7 +222,12 @@ fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
     assert!(iso[0] > 0.0 && iso[1] > 0.0);
     // 200 disks: the fabric of a finite isotropic specimen is isotropic to a few per cent
     // (measured 0.8%)
-    assert!(anisotropy < 0.03, "isotropic probe gives e11 = {}, e22 = {}", iso[0], iso[1]);
+    assert!(
+        anisotropy < 0.03,
+        "isotropic probe gives e11 = {}, e22 = {}",
+        iso[0],
+        iso[1]
+    );
 
     // the unloading probe is elastic: deps agrees with S dsigma of the contact network
     let network: dem_analysis::network::NetworkSnapshot = serde_json::from_str(

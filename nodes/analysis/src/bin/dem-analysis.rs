@@ -11,7 +11,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::Parser;
-use dem_analysis::{analyse_run, write_outputs};
+use dem_analysis::{AnalysisOptions, analyse_run_with, write_outputs};
 
 /// Analyse a stress-probe campaign's run directory.
 #[derive(Parser, Debug)]
@@ -23,6 +23,23 @@ struct Args {
     /// Output directory (default: RUN/analysis).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Use the imposed stress increments `dsigma` instead of the measured ones
+    /// (`stress_end - stress_start`) for the elastic strain and `dsigma . xi`.
+    #[arg(long)]
+    nominal_dsigma: bool,
+    /// Lower bound of the noise floor, strain (default 0: the control probe alone sets it).
+    #[arg(long, default_value_t = 0.0)]
+    min_noise_floor: f64,
+    /// A probe is plastic when |deps_P| exceeds this many noise floors.
+    #[arg(long, default_value_t = 3.0)]
+    noise_factor: f64,
+    /// Relative tolerance of the linear-range (homogeneity) test.
+    #[arg(long, default_value_t = 0.1)]
+    linearity_tolerance: f64,
+    /// Fit xi and E_P on these amplitude levels, `FIRST,LAST` (default: the recommended
+    /// range, from the first level above the noise to the end of the linear range).
+    #[arg(long, value_delimiter = ',')]
+    fit_levels: Option<Vec<u32>>,
 }
 
 fn main() -> ExitCode {
@@ -32,7 +49,21 @@ fn main() -> ExitCode {
         .clone()
         .unwrap_or_else(|| args.run.join("analysis"));
     let t0 = Instant::now();
-    let analysis = match analyse_run(&args.run) {
+    let mut opts = AnalysisOptions {
+        measured_dsigma: !args.nominal_dsigma,
+        ..AnalysisOptions::default()
+    };
+    opts.plastic.min_noise_floor = args.min_noise_floor;
+    opts.plastic.noise_factor = args.noise_factor;
+    opts.plastic.linearity_tolerance = args.linearity_tolerance;
+    if let Some(l) = &args.fit_levels {
+        if l.len() != 2 {
+            eprintln!("dem-analysis: --fit-levels takes FIRST,LAST (two levels), got {l:?}");
+            return ExitCode::from(2);
+        }
+        opts.plastic.levels = Some([l[0], l[1]]);
+    }
+    let analysis = match analyse_run_with(&args.run, &opts) {
         Ok(a) => a,
         Err(e) => {
             eprintln!("dem-analysis: {}: {e:#}", args.run.display());

@@ -31,6 +31,10 @@ struct Args {
     /// Only check the campaign file and print the resolved campaign.
     #[arg(long)]
     check: bool,
+    /// Forget the journal entries whose id starts with this prefix (repeatable; e.g.
+    /// `probe_` re-runs every probe, `probe_p1_` those of point 1): they run again.
+    #[arg(long)]
+    forget: Vec<String>,
 }
 
 fn main() -> Result<()> {
@@ -60,6 +64,7 @@ fn main() -> Result<()> {
         },
         progress: !args.quiet,
         max_deaths: 3,
+        forget: args.forget.clone(),
     };
     let summary = run_campaign(&resolved, &opts, stop)?;
     println!("{}", serde_json::to_string(&summary)?);
