@@ -1,6 +1,7 @@
 //! End-to-end campaigns in separate processes: the orchestrator, and per worker a `dem-sim`
-//! and a `dem-servo` in lock step over iceoryx2 (and a recorder). A 200-disk A4 specimen, one
-//! investigation point at sigma22/sigma11 = 1.2, 4 directions x 2 levels and a control probe.
+//! and a `dem-servo` in lock step over iceoryx2. A 200-disk A4 specimen, one investigation
+//! point at sigma22/sigma11 = 1.2 (and one at 9, beyond the peak: reported as not reached),
+//! 4 directions x 2 levels and a control probe.
 //!
 //! One test runs the sequence, because every part compares with the first run:
 //! 1. two workers, uninterrupted: signs, homogeneity in an unloading direction, control probe;
@@ -29,7 +30,8 @@ particles = 200
 seed = 3
 
 [investigation]
-stress_ratios = [1.2]
+# 9 lies far beyond the peak of the specimen: reported as not reached, the rest runs
+stress_ratios = [1.2, 9.0]
 
 [probes]
 directions = 4
@@ -163,6 +165,10 @@ fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
     assert_eq!(manifest["points"][0]["reached"], true);
     assert_eq!(manifest["points"][0]["hold"]["converged"], true);
     assert_eq!(manifest["points"][0]["probes"]["done"], 9);
+    assert_eq!(manifest["points"][1]["reached"], false, "{manifest}");
+    assert_eq!(manifest["not_reached"], serde_json::json!([9.0]));
+    let peak = manifest["peak_stress_ratio"].as_f64().unwrap();
+    assert!(peak > 1.2 && peak < 9.0, "{peak}");
     for f in [
         "loading_curve.csv",
         "probes.csv",
