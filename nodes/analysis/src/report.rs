@@ -214,6 +214,22 @@ Linear range: the levels over which that line reproduces every loading probe wit
                         .collect::<Vec<_>>()
                         .join(", "),
                 );
+                o.push_str("| level | \\|δσ\\|/P | probes | plastic | loading | max ‖δε^P‖ | RMS ‖δε^P‖ loading | RMS ‖δε^P‖ unloading |\n|---|---|---|---|---|---|---|---|\n");
+                for l in &r.per_level {
+                    let _ = writeln!(
+                        o,
+                        "| {} | {:.3e} | {} | {} | {} | {:.3e} | {:.3e} | {:.3e} |",
+                        l.level,
+                        l.amplitude_over_p,
+                        l.probes,
+                        l.plastic,
+                        l.loading,
+                        l.max_norm_p,
+                        l.rms_norm_p_loading,
+                        l.rms_norm_p_unloading
+                    );
+                }
+                o.push('\n');
             }
         }
     }

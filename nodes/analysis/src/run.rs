@@ -261,6 +261,76 @@ pub struct PlasticResult {
     pub recommended_levels: [u32; 2],
     /// The same as `|dsigma| / P` (mean amplitude of the probes of those levels).
     pub recommended_amplitude_over_p: [f64; 2],
+    /// Per amplitude level (control probes excluded).
+    pub per_level: Vec<LevelStats>,
+}
+
+/// The probes of one amplitude level: how `|deps_P|` grows with the amplitude.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LevelStats {
+    /// Amplitude level.
+    pub level: u32,
+    /// Mean `|dsigma| / P` of its probes.
+    pub amplitude_over_p: f64,
+    /// Probes analysed.
+    pub probes: usize,
+    /// Probes above the plastic threshold.
+    pub plastic: usize,
+    /// Loading probes (`dsigma . xi >= 0`).
+    pub loading: usize,
+    /// Largest `|deps_P|`, strain.
+    pub max_norm_p: f64,
+    /// RMS `|deps_P|` of the loading probes, strain.
+    pub rms_norm_p_loading: f64,
+    /// RMS `|deps_P|` of the unloading probes (`dsigma . xi < 0`), strain.
+    pub rms_norm_p_unloading: f64,
+}
+
+fn per_level(a: &PlasticAnalysis, pressure: f64) -> Vec<LevelStats> {
+    let mut levels: Vec<u32> = a
+        .probes
+        .iter()
+        .map(|r| r.level)
+        .filter(|&l| l > 0)
+        .collect();
+    levels.sort_unstable();
+    levels.dedup();
+    let xi = a.yield_fit.xi;
+    let rms = |v: &[f64]| {
+        if v.is_empty() {
+            0.0
+        } else {
+            (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+        }
+    };
+    levels
+        .into_iter()
+        .map(|l| {
+            let rs: Vec<_> = a.probes.iter().filter(|r| r.level == l).collect();
+            let (mut load, mut unload) = (Vec::new(), Vec::new());
+            for r in &rs {
+                if r.dsigma[0] * xi[0] + r.dsigma[1] * xi[1] >= 0.0 {
+                    load.push(r.norm_p);
+                } else {
+                    unload.push(r.norm_p);
+                }
+            }
+            LevelStats {
+                level: l,
+                amplitude_over_p: rs
+                    .iter()
+                    .map(|r| r.dsigma[0].hypot(r.dsigma[1]) / pressure)
+                    .sum::<f64>()
+                    / rs.len() as f64,
+                probes: rs.len(),
+                plastic: rs.iter().filter(|r| r.plastic).count(),
+                loading: load.len(),
+                max_norm_p: rs.iter().map(|r| r.norm_p).fold(0.0, f64::max),
+                rms_norm_p_loading: rms(&load),
+                rms_norm_p_unloading: rms(&unload),
+            }
+        })
+        .collect()
 }
 
 /// Analysis of one probe set, with what the figures need.
@@ -459,6 +529,7 @@ fn plastic_set(
             amplitude_of(&probes, a.recommended_levels[0], pressure),
             amplitude_of(&probes, a.recommended_levels[1], pressure),
         ],
+        per_level: per_level(a, pressure),
     });
     (
         PlasticSummary {
