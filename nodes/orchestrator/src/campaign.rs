@@ -173,6 +173,9 @@ pub struct ProbesSection {
     pub max_steps: u64,
     /// Steps between checks of the hold, >= 1.
     pub check_every: u64,
+    /// The control probe (which starts in equilibrium) lasts at least this many steps, so that
+    /// it measures creep and noise over a probe's duration, 0..=max_steps.
+    pub control_steps: u64,
 }
 
 impl Default for ProbesSection {
@@ -185,6 +188,7 @@ impl Default for ProbesSection {
             ramp_rate: None,
             max_steps: 400_000,
             check_every: 200,
+            control_steps: 3000,
         }
     }
 }
@@ -570,6 +574,13 @@ impl CampaignFile {
         if pb.check_every == 0 {
             return Err(bad("probes.check_every", 0, ">= 1"));
         }
+        if pb.control_steps > pb.max_steps {
+            return Err(bad(
+                "probes.control_steps",
+                pb.control_steps,
+                format!("0..=probes.max_steps ({})", pb.max_steps),
+            ));
+        }
         let run = &self.run;
         if !(1..=64).contains(&run.workers) {
             return Err(bad("run.workers", run.workers, "1..=64"));
@@ -699,6 +710,11 @@ impl Resolved {
             criteria: self.preparation.equilibrium,
             max_steps: self.probes.max_steps,
             check_every: self.probes.check_every,
+            min_steps: if key.level == 0 {
+                self.probes.control_steps
+            } else {
+                0
+            },
         }
     }
 }

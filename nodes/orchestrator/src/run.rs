@@ -57,6 +57,9 @@ pub struct CampaignJob {
     pub jobs: Vec<Job>,
     /// The servo they need.
     pub servo: ServoArgs,
+    /// Whether the job runs alone (preparation, biaxial test: nothing else can run meanwhile,
+    /// so its engine gets every core) or beside others (holds, probes: cores / workers).
+    pub alone: bool,
 }
 
 /// File layout of a campaign's output directory.
@@ -193,6 +196,7 @@ pub fn ready_jobs(
                 checkpoint: layout.prepared(),
             }],
             servo: prep_servo.clone(),
+            alone: true,
         });
         return out;
     }
@@ -216,6 +220,7 @@ pub fn ready_jobs(
                 },
             ],
             servo: servo.clone(),
+            alone: true,
         });
         return out;
     }
@@ -243,6 +248,7 @@ pub fn ready_jobs(
                     },
                 ],
                 servo: servo.clone(),
+                alone: false,
             });
         }
     }
@@ -266,6 +272,7 @@ pub fn ready_jobs(
                         },
                     ],
                     servo: servo.clone(),
+                    alone: false,
                 });
             }
         }
@@ -305,6 +312,7 @@ fn worker_thread(
     tx: mpsc::Sender<FromWorker>,
     pid_file: PathBuf,
     stop: Arc<AtomicBool>,
+    threads: [usize; 2],
 ) {
     let write_pid = |w: &Worker| {
         if let Some(pid) = w.sim_pid() {
@@ -319,7 +327,15 @@ fn worker_thread(
         };
         let mut answers = Vec::new();
         let mut result = Ok(());
-        for sim_job in &job.jobs {
+        let want = if job.alone { threads[0] } else { threads[1] };
+        if let Err(e) = worker.ensure_threads(want) {
+            result = Err(JobError::Other {
+                worker: worker.index,
+                source: e,
+            });
+        }
+        write_pid(&worker);
+        for sim_job in job.jobs.iter().filter(|_| result.is_ok()) {
             match worker.run_until(sim_job, &job.servo, &stop) {
                 Ok(a) => answers.push(a),
                 Err(e) => {
@@ -397,7 +413,14 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
             match Worker::start(&name, k, &bin_dir, &logs, record, engine_threads) {
                 Ok(worker) => {
                     let _ = up_tx.send(Ok(()));
-                    worker_thread(worker, rx, res, pid_file, stop_worker);
+                    worker_thread(
+                        worker,
+                        rx,
+                        res,
+                        pid_file,
+                        stop_worker,
+                        [cores, engine_threads],
+                    );
                 }
                 Err(e) => {
                     let _ = up_tx.send(Err(e));

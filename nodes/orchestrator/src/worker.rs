@@ -262,6 +262,21 @@ impl Worker {
         self.sim.as_ref().map(Child::id)
     }
 
+    /// Makes the simulator's engine run `threads` threads (restarting an idle simulator whose
+    /// count differs; jobs start from checkpoints, so nothing is lost, and results do not
+    /// depend on the thread count).
+    pub fn ensure_threads(&mut self, threads: usize) -> Result<()> {
+        let threads = threads.max(1);
+        if threads == self.threads {
+            return Ok(());
+        }
+        self.threads = threads;
+        stop(&mut self.sim);
+        stop(&mut self.servo);
+        self.node.try_cleanup_dead_nodes();
+        self.start_sim()
+    }
+
     /// Kills and restarts the simulator and the servo (after a death).
     pub fn restart(&mut self) -> Result<()> {
         stop(&mut self.sim);

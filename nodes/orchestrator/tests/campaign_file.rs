@@ -230,6 +230,10 @@ fn every_field_is_range_checked() {
         ("[probes]\nramp_rate = -1\n", "probes.ramp_rate"),
         ("[probes]\nmax_steps = 3\n", "probes.max_steps"),
         ("[probes]\ncheck_every = 0\n", "probes.check_every"),
+        (
+            "[probes]\nmax_steps = 1000\ncontrol_steps = 2000\n",
+            "probes.control_steps",
+        ),
         ("[run]\nworkers = 0\n", "run.workers"),
         (
             "[run]\nworkers = 1000\noversubscribe = true\n",

@@ -44,6 +44,11 @@ pub struct ProbeSpec {
     pub max_steps: u64,
     /// Steps between equilibrium checks during the hold (rounded up to a control period).
     pub check_every: u64,
+    /// The probe lasts at least this many steps, equilibrated or not (the zero-amplitude
+    /// control probe, which starts in equilibrium, is held as long as a typical probe so that
+    /// it measures the creep and noise of a probe's duration). 0: no minimum.
+    #[serde(default)]
+    pub min_steps: u64,
 }
 
 impl ProbeSpec {
@@ -240,6 +245,10 @@ impl Lab {
         set(self, 1.0);
         let ramp_steps = self.sim.step - start;
         let mut history = Vec::new();
+        let min_steps = spec.min_steps.min(spec.max_steps);
+        while self.sim.step - start < min_steps {
+            self.period(ctl)?;
+        }
         let (converged, equilibrium) = self.hold_with(
             ctl,
             &spec.criteria,

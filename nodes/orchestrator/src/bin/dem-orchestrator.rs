@@ -31,6 +31,9 @@ struct Args {
     /// Only check the campaign file and print the resolved campaign.
     #[arg(long)]
     check: bool,
+    /// Do not run the analysis at the end of a complete campaign.
+    #[arg(long)]
+    no_analysis: bool,
     /// Forget the journal entries whose id starts with this prefix (repeatable; e.g.
     /// `probe_` re-runs every probe, `probe_p1_` those of point 1): they run again.
     #[arg(long)]
@@ -67,6 +70,24 @@ fn main() -> Result<()> {
         forget: args.forget.clone(),
     };
     let summary = run_campaign(&resolved, &opts, stop)?;
+    if summary.complete && !args.no_analysis {
+        // the main job ends with the analysis of the run directory (stiffness, flow rule,
+        // figures, summary.json, report.md in <output>/analysis)
+        let dir = &resolved.output;
+        let analysis = dem_analysis::run::analyse_run(dir)
+            .with_context(|| format!("analysing {}", dir.display()))?;
+        let out = dem_analysis::run::write_outputs(&analysis, &dir.join("analysis"))?;
+        eprintln!(
+            "dem-orchestrator: analysis written to {} ({} files{})",
+            dir.join("analysis").display(),
+            out.files.len(),
+            if out.figure_errors.is_empty() {
+                String::new()
+            } else {
+                format!("; figure errors: {}", out.figure_errors.join("; "))
+            }
+        );
+    }
     println!("{}", serde_json::to_string(&summary)?);
     if summary.interrupted {
         std::process::exit(2);
