@@ -282,7 +282,13 @@ fn more_workers_than_cores_needs_consent_and_warns() {
 #[test]
 fn launch_scripts_resolve() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts");
-    for name in ["small_campaign.toml", "paper_campaign.toml"] {
+    for name in [
+        "small_campaign.toml",
+        "paper_campaign.toml",
+        "bench_probes_5600.toml",
+        "repro_a4.toml",
+        "repro_b4.toml",
+    ] {
         let path = dir.join(name);
         let file = CampaignFile::load(&path).unwrap_or_else(|e| panic!("{name}: {e:#}"));
         let mut file = file;
