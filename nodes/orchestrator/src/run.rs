@@ -31,6 +31,9 @@ pub struct Options {
     pub max_deaths: usize,
     /// Journal entries to forget before starting (id prefixes): those jobs run again.
     pub forget: Vec<String>,
+    /// Engine threads of each worker for the jobs that run side by side (default: cores /
+    /// workers); results do not depend on it.
+    pub engine_threads: Option<usize>,
 }
 
 /// What a campaign job is.
@@ -388,7 +391,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
     journal.save(&layout.journal())?;
     // each worker's engine gets an equal share of the cores (rayon threads)
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let engine_threads = (cores / r.workers).max(1);
+    let engine_threads = opts.engine_threads.unwrap_or(cores / r.workers).max(1);
     for w in &r.warnings {
         eprintln!("dem-orchestrator: warning: {w}");
     }

@@ -31,6 +31,9 @@ struct Args {
     /// Only check the campaign file and print the resolved campaign.
     #[arg(long)]
     check: bool,
+    /// Engine threads of each worker for probes and holds (default: cores / workers).
+    #[arg(long)]
+    engine_threads: Option<usize>,
     /// Do not run the analysis at the end of a complete campaign.
     #[arg(long)]
     no_analysis: bool,
@@ -68,6 +71,7 @@ fn main() -> Result<()> {
         progress: !args.quiet,
         max_deaths: 3,
         forget: args.forget.clone(),
+        engine_threads: args.engine_threads,
     };
     let summary = run_campaign(&resolved, &opts, stop)?;
     if summary.complete && !args.no_analysis {
