@@ -13,8 +13,11 @@
 pub mod convert;
 pub mod jobs;
 pub mod lockstep;
-pub mod parent;
-pub mod ports;
+/// The services and their quality of service (`dem_ports`, shared with the nodes that do not
+/// need the engine: recorder, analysis).
+pub use dem_ports as ports;
+/// Ending a node with its parent process (`dem_ports::parent`).
+pub use dem_ports::parent;
 pub mod snapshot;
 pub mod state;
 

@@ -1,11 +1,26 @@
-//! Services of a run and their quality of service. Both ends of a service open it through
-//! these functions, so their settings always match (iceoryx2 refuses mismatched openers).
+//! `dem-ports`: the services of a run and their quality of service. Both ends of a service
+//! open it through these functions, so their settings always match (iceoryx2 refuses
+//! mismatched openers). `dem_bus::ports` is this crate; it lives apart from `dem-bus` so that
+//! the nodes that need no engine (recorder, analysis) can open the services too.
+//!
+//! Two qualities of service:
+//! * the lock-step and monitoring topics ([`pubsub`], [`slice_pubsub`]): a small buffer whose
+//!   oldest sample is overwritten (a slow subscriber loses samples, the publisher never waits);
+//! * the campaign's results ([`results_pubsub`], [`results_slice_pubsub`], the topics of
+//!   [`is_results_topic`]): nothing may be lost, so no overflow, a large buffer, and publishers
+//!   ([`results_publisher`]) that wait for a full subscriber ([`RESULTS_SEND_TIMEOUT`] at most).
+
+use std::time::Duration;
 
 use anyhow::{Context, Result};
+use iceoryx2::port::BackpressureAction;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::Builder as PubSubBuilder;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use iceoryx2::service::port_factory::publisher::PortFactoryPublisher;
+
+pub mod parent;
 
 /// The iceoryx2 service flavour of every node: inter-process.
 pub type Svc = ipc::Service;
@@ -74,6 +89,150 @@ where
             std::any::type_name::<T>()
         )
     })
+}
+
+/// The campaign's result documents (`dem_msgs::JobResult`, one JSON document each) on
+/// `/dem/<campaign>/campaign_results`.
+pub const RESULTS_TOPIC: &str = "campaign_results";
+/// The contact network of each equilibrated investigation point: particle slices.
+pub const POINT_PARTICLES_TOPIC: &str = "points/particles";
+/// The contact network of each equilibrated investigation point: contact slices.
+pub const POINT_CONTACTS_TOPIC: &str = "points/contacts";
+/// Samples a subscriber of [`RESULTS_TOPIC`] holds; a publisher waits when it is full.
+pub const RESULTS_BUFFER: usize = 256;
+/// Slices a subscriber of the point networks holds (each is a whole network: kept small, the
+/// publisher waits when it is full).
+pub const RESULTS_SLICE_BUFFER: usize = 4;
+/// Longest wait of a results publisher for one full subscriber; then the sample is not
+/// delivered to it and the send fails (a subscriber that stopped reading).
+pub const RESULTS_SEND_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// Whether a topic (relative to the run) carries results, opened with the loss-free quality
+/// of service ([`results_pubsub`], [`results_slice_pubsub`]) instead of [`pubsub`].
+pub fn is_results_topic(topic: &str) -> bool {
+    topic == RESULTS_TOPIC || topic == POINT_PARTICLES_TOPIC || topic == POINT_CONTACTS_TOPIC
+}
+
+/// The loss-free quality of service of the results: no overflow, `buffer` samples per
+/// subscriber.
+fn with_results_qos<P, U>(
+    builder: PubSubBuilder<P, U, Svc>,
+    buffer: usize,
+) -> PubSubBuilder<P, U, Svc>
+where
+    P: std::fmt::Debug + IceoryxSend + ?Sized,
+    U: std::fmt::Debug + ZeroCopySend,
+{
+    builder
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .subscriber_max_buffer_size(buffer)
+        .history_size(0)
+        .enable_safe_overflow(false)
+}
+
+/// Opens (or creates) the results service `/dem/<run>/<topic>` of payload `T` with the
+/// loss-free quality of service (buffer [`RESULTS_BUFFER`], no overflow). Publishers: create
+/// them with [`results_publisher`].
+pub fn results_pubsub<T>(
+    node: &Node<Svc>,
+    run: &str,
+    topic: &str,
+) -> Result<PubSubFactory<Svc, T, ()>>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let name = dem_msgs::service_name(run, topic)?;
+    with_results_qos(
+        node.service_builder(&name).publish_subscribe::<T>(),
+        RESULTS_BUFFER,
+    )
+    .open_or_create()
+    .with_context(|| {
+        format!(
+            "opening results service {name} (payload {})",
+            std::any::type_name::<T>()
+        )
+    })
+}
+
+/// Opens (or creates) the results slice service `/dem/<run>/<topic>` of `[T]` with a
+/// [`dem_msgs::SnapshotHeader`] user header, loss-free (buffer [`RESULTS_SLICE_BUFFER`], no
+/// overflow).
+pub fn results_slice_pubsub<T>(
+    node: &Node<Svc>,
+    run: &str,
+    topic: &str,
+) -> Result<PubSubFactory<Svc, [T], dem_msgs::SnapshotHeader>>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let name = dem_msgs::service_name(run, topic)?;
+    with_results_qos(
+        node.service_builder(&name)
+            .publish_subscribe::<[T]>()
+            .user_header::<dem_msgs::SnapshotHeader>(),
+        RESULTS_SLICE_BUFFER,
+    )
+    .open_or_create()
+    .with_context(|| {
+        format!(
+            "opening results slice service {name} (payload [{}])",
+            std::any::type_name::<T>()
+        )
+    })
+}
+
+/// [`pubsub`] or, for a [results topic](is_results_topic), [`results_pubsub`].
+pub fn pubsub_for<T>(node: &Node<Svc>, run: &str, topic: &str) -> Result<PubSubFactory<Svc, T, ()>>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    if is_results_topic(topic) {
+        results_pubsub::<T>(node, run, topic)
+    } else {
+        pubsub::<T>(node, run, topic)
+    }
+}
+
+/// [`slice_pubsub`] or, for a [results topic](is_results_topic), [`results_slice_pubsub`].
+pub fn slice_pubsub_for<T>(
+    node: &Node<Svc>,
+    run: &str,
+    topic: &str,
+) -> Result<PubSubFactory<Svc, [T], dem_msgs::SnapshotHeader>>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    if is_results_topic(topic) {
+        results_slice_pubsub::<T>(node, run, topic)
+    } else {
+        slice_pubsub::<T>(node, run, topic)
+    }
+}
+
+/// A publisher builder of a results service: when a subscriber's buffer is full it waits
+/// (polling every 200 µs) until there is room, at most [`RESULTS_SEND_TIMEOUT`]; then the
+/// sample is not delivered to that subscriber and the send fails.
+pub fn results_publisher<'f, P, U>(
+    factory: &'f PubSubFactory<Svc, P, U>,
+) -> PortFactoryPublisher<'f, Svc, P, U>
+where
+    P: std::fmt::Debug + IceoryxSend + ?Sized + 'static,
+    U: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    factory
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
+            if info.elapsed_time >= RESULTS_SEND_TIMEOUT {
+                BackpressureAction::DiscardDataAndFail
+            } else {
+                std::thread::sleep(Duration::from_micros(200));
+                BackpressureAction::Retry
+            }
+        })
 }
 
 /// Opens (or creates) the event service `/dem/<run>/<topic>` (wake-ups of the lock step).

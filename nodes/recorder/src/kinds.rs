@@ -2,9 +2,12 @@
 //! of a decoded message.
 //!
 //! A topic's type follows from its last path segment (`cell_state`, `sim_0/cell_state`, ...),
-//! with the standard names of [`dem_msgs::topics`]. Fixed-size types travel on iceoryx2 as
-//! one `T` per sample and can be recorded and replayed; the particle and contact snapshots
-//! (slices) can only be read from a file.
+//! with the standard names of [`dem_msgs::topics`], plus `campaign_results` (the campaign's
+//! result documents, a `JobResult`). Fixed-size types travel on iceoryx2 as one `T` per
+//! sample; the particle and contact snapshots travel as slices with a `SnapshotHeader` user
+//! header (topics ending in `particles` / `contacts`, [`SliceKind::for_topic`]) and are
+//! recorded as `ParticleSnapshot` / `ContactSnapshot` messages. Both can be recorded and
+//! replayed.
 
 use std::fmt::Debug;
 
@@ -44,9 +47,9 @@ pub enum AnyMessage {
     JobProgress(JobProgress),
     JobResult(JobResult),
     LifecycleCommand(LifecycleCommand),
-    /// A particle snapshot (read from files only; not replayed).
+    /// A particle snapshot (a `[ParticleRecord]` slice on iceoryx2).
     ParticleSnapshot(ParticleSnapshot),
-    /// A contact snapshot (read from files only; not replayed).
+    /// A contact snapshot (a `[ContactRecord]` slice on iceoryx2).
     ContactSnapshot(ContactSnapshot),
 }
 
@@ -136,9 +139,12 @@ macro_rules! kinds {
             }
 
             /// The kind of a topic name relative to the run (`cell_state`, `sim_0/cell_state`):
-            /// its last segment must be a standard topic name.
+            /// its last segment must be a standard topic name (or `campaign_results`).
             pub fn for_topic(name: &str) -> Option<Kind> {
                 let last = name.rsplit('/').next().unwrap_or(name);
+                if last == dem_ports::RESULTS_TOPIC {
+                    return Some(Kind::JobResult);
+                }
                 $(
                     if last == $topic {
                         return Some(Kind::$kind);
@@ -186,6 +192,46 @@ kinds! {
     JobProgress => topics::JOB_PROGRESS, stamp: |m| m.header.stamp_ns;
     JobResult => topics::JOB_RESULT, stamp: |m| m.header.stamp_ns;
     LifecycleCommand => topics::SERVO_LIFECYCLE, stamp: |m| m.header.stamp_ns;
+}
+
+/// The slice (snapshot) message types.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum SliceKind {
+    /// `[ParticleRecord]` slices, recorded as `dem_msgs/msg/ParticleSnapshot`.
+    Particles,
+    /// `[ContactRecord]` slices, recorded as `dem_msgs/msg/ContactSnapshot`.
+    Contacts,
+}
+
+impl SliceKind {
+    /// The kind of a topic relative to the run whose last segment is `particles` or
+    /// `contacts` (`particles`, `points/particles`, `sim_0/contacts`).
+    pub fn for_topic(name: &str) -> Option<SliceKind> {
+        match name.rsplit('/').next().unwrap_or(name) {
+            topics::PARTICLES => Some(SliceKind::Particles),
+            topics::CONTACTS => Some(SliceKind::Contacts),
+            _ => None,
+        }
+    }
+
+    /// The kind of a ROS 2 type name (an MCAP schema name).
+    pub fn from_type_name(name: &str) -> Option<SliceKind> {
+        if name == ParticleSnapshot::TYPE_NAME {
+            Some(SliceKind::Particles)
+        } else if name == ContactSnapshot::TYPE_NAME {
+            Some(SliceKind::Contacts)
+        } else {
+            None
+        }
+    }
+
+    /// The ROS 2 type name of the recorded message.
+    pub fn type_name(self) -> &'static str {
+        match self {
+            SliceKind::Particles => ParticleSnapshot::TYPE_NAME,
+            SliceKind::Contacts => ContactSnapshot::TYPE_NAME,
+        }
+    }
 }
 
 /// The topics `dem-recorder` records by default: every fixed-size topic of the run except

@@ -4,7 +4,8 @@
 //!   CDR payloads, QoS metadata), chunked so that a killed recorder leaves a readable file;
 //! * [`McapReader`]: files into typed, validated messages, through the summary or, for a
 //!   truncated file, linearly up to the last complete chunk;
-//! * [`Recorder`]: the fixed-size topics of a run, from iceoryx2 into a writer;
+//! * [`Recorder`]: the topics of a run (fixed-size messages and snapshot slices), from
+//!   iceoryx2 into a writer;
 //! * [`replay`]: a file back onto the iceoryx2 services, byte for byte;
 //! * [`write_bag_metadata`]: rosbag2's `metadata.yaml` for a bag folder.
 //!
@@ -19,7 +20,9 @@ pub mod rosbag2;
 mod writer;
 
 pub use bag::{bag_info, write_bag_info, write_bag_metadata};
-pub use kinds::{AnyMessage, DEFAULT_TOPICS, FixedMessage, Kind, is_canonical, payload_bytes};
+pub use kinds::{
+    AnyMessage, DEFAULT_TOPICS, FixedMessage, Kind, SliceKind, is_canonical, payload_bytes,
+};
 pub use reader::{
     MAX_CHUNK_BYTES, McapReader, RecordedMessage, Recording, Source, TopicInfo, Truncation,
     topic_matches,

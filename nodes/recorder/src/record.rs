@@ -1,11 +1,14 @@
-//! [`Recorder`]: subscribes to the fixed-size topics of a run over iceoryx2 and writes every
-//! sample to an MCAP file.
+//! [`Recorder`]: subscribes to the topics of a run over iceoryx2 and writes every sample to an
+//! MCAP file: the fixed-size topics, and the snapshot slices (topics ending in `particles` or
+//! `contacts`) as `ParticleSnapshot` / `ContactSnapshot` messages. The results topics of a
+//! campaign (`dem_ports::is_results_topic`) are opened with their loss-free quality of service:
+//! their publishers wait for the recorder instead of overwriting.
 //!
 //! **Waiting.** The topics have no wake-up events (only the lock step has), so the recorder
 //! polls: it drains every subscriber with `receive()` and, when a pass found nothing, sleeps.
 //! The sleep starts at [`RecorderConfig::poll`] (200 µs) after a pass that received samples
 //! and doubles after each empty pass up to [`RecorderConfig::poll_max`] (1 ms). A subscriber
-//! buffers [`dem_bus::ports::BUFFER`] samples and the oldest is overwritten when it is full, so
+//! buffers [`dem_ports::BUFFER`] samples and the oldest is overwritten when it is full, so
 //! the sleep bounds the rate recorded without loss: 8 samples per topic per sleep, i.e. 40 kHz
 //! per topic while samples flow, 8 kHz for the first burst after a quiet spell. Idle, the
 //! recorder wakes 1000 times a second (about 3 % of one core here for the default topics).
@@ -19,12 +22,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use dem_bus::ports::{self, Svc};
-use dem_msgs::wall_clock_ns;
+use dem_msgs::{
+    ContactRecord, ContactSnapshot, ParticleRecord, ParticleSnapshot, RosMessage, SnapshotHeader,
+    wall_clock_ns,
+};
+use dem_ports::{self as ports, Svc};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::Node;
 
-use crate::kinds::{FixedMessage, Kind, is_canonical};
+use crate::kinds::{FixedMessage, Kind, SliceKind, is_canonical};
 use crate::with_fixed_kind;
 use crate::writer::{McapWriter, WriteStats};
 
@@ -175,13 +181,129 @@ fn sub_port<T: FixedMessage, W: Write + Seek>(
     writer: &mut McapWriter<W>,
 ) -> Result<Box<dyn Port<W>>> {
     let topic = dem_msgs::topic(run, name)?;
-    let service = ports::pubsub::<T>(node, run, name)?;
+    let service = ports::pubsub_for::<T>(node, run, name)?;
     let sub = service
         .subscriber_builder()
         .create()
         .with_context(|| format!("subscribing to {topic}"))?;
     writer.add_topic::<T>(&topic)?;
     Ok(Box::new(SubPort::<T> {
+        name: name.to_string(),
+        topic,
+        sub,
+        counts: TopicCounts::default(),
+        warned: false,
+    }))
+}
+
+/// A snapshot message built from a received slice.
+trait SliceMessage: RosMessage + Sized + 'static {
+    type Record: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static;
+    fn build(header: SnapshotHeader, records: &[Self::Record]) -> Self;
+    fn check(&self) -> Result<(), dem_msgs::MsgError>;
+    fn stamp_ns(&self) -> u64;
+}
+
+impl SliceMessage for ParticleSnapshot {
+    type Record = ParticleRecord;
+    fn build(header: SnapshotHeader, records: &[ParticleRecord]) -> Self {
+        ParticleSnapshot {
+            header,
+            particles: records.to_vec(),
+        }
+    }
+    fn check(&self) -> Result<(), dem_msgs::MsgError> {
+        self.validate()
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.header.header.stamp_ns
+    }
+}
+
+impl SliceMessage for ContactSnapshot {
+    type Record = ContactRecord;
+    fn build(header: SnapshotHeader, records: &[ContactRecord]) -> Self {
+        ContactSnapshot {
+            header,
+            contacts: records.to_vec(),
+        }
+    }
+    fn check(&self) -> Result<(), dem_msgs::MsgError> {
+        self.validate()
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.header.header.stamp_ns
+    }
+}
+
+struct SlicePort<M: SliceMessage> {
+    name: String,
+    topic: String,
+    sub: Subscriber<Svc, [M::Record], SnapshotHeader>,
+    counts: TopicCounts,
+    warned: bool,
+}
+
+impl<M: SliceMessage, W: Write + Seek> Port<W> for SlicePort<M> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn counts(&self) -> &TopicCounts {
+        &self.counts
+    }
+
+    fn drain(&mut self, writer: &mut McapWriter<W>) -> Result<usize> {
+        let mut n = 0;
+        while n < MAX_PER_PASS {
+            let Some(sample) = self
+                .sub
+                .receive()
+                .with_context(|| format!("receiving from {}", self.topic))?
+            else {
+                break;
+            };
+            let msg = M::build(*sample.user_header(), sample.payload());
+            drop(sample);
+            n += 1;
+            if let Err(e) = msg.check() {
+                self.counts.invalid += 1;
+                if !self.warned {
+                    self.warned = true;
+                    eprintln!(
+                        "dem-recorder: {}: not recording an invalid {} ({e}); further ones are \
+                         only counted",
+                        self.topic,
+                        M::TYPE_NAME
+                    );
+                }
+                continue;
+            }
+            let t = match msg.stamp_ns() {
+                0 => wall_clock_ns(),
+                s => s,
+            };
+            writer.write(&self.topic, &msg, t, t)?;
+            self.counts.written += 1;
+        }
+        Ok(n)
+    }
+}
+
+fn slice_port<M: SliceMessage, W: Write + Seek>(
+    node: &Node<Svc>,
+    run: &str,
+    name: &str,
+    writer: &mut McapWriter<W>,
+) -> Result<Box<dyn Port<W>>> {
+    let topic = dem_msgs::topic(run, name)?;
+    let service = ports::slice_pubsub_for::<M::Record>(node, run, name)?;
+    let sub = service
+        .subscriber_builder()
+        .create()
+        .with_context(|| format!("subscribing to {topic}"))?;
+    writer.add_topic::<M>(&topic)?;
+    Ok(Box::new(SlicePort::<M> {
         name: name.to_string(),
         topic,
         sub,
@@ -201,7 +323,7 @@ pub struct Recorder<W: Write + Seek> {
 
 impl<W: Write + Seek> Recorder<W> {
     /// Opens a subscriber per topic (creating the services that do not exist yet, with the
-    /// QoS of [`dem_bus::ports`]) and declares the topics' channels in `writer`. Samples
+    /// QoS of [`dem_ports`]) and declares the topics' channels in `writer`. Samples
     /// published from now on are recorded.
     pub fn new(cfg: RecorderConfig, mut writer: McapWriter<W>) -> Result<Self> {
         if cfg.topics.is_empty() {
@@ -213,14 +335,37 @@ impl<W: Write + Seek> Recorder<W> {
             if list.iter().any(|p| p.name() == name) {
                 continue;
             }
+            match SliceKind::for_topic(name) {
+                Some(SliceKind::Particles) => {
+                    list.push(slice_port::<ParticleSnapshot, W>(
+                        &node,
+                        &cfg.run,
+                        name,
+                        &mut writer,
+                    )?);
+                    continue;
+                }
+                Some(SliceKind::Contacts) => {
+                    list.push(slice_port::<ContactSnapshot, W>(
+                        &node,
+                        &cfg.run,
+                        name,
+                        &mut writer,
+                    )?);
+                    continue;
+                }
+                None => {}
+            }
             let kind = Kind::for_topic(name).with_context(|| {
                 format!(
-                    "topic `{name}`: unknown type; the last segment must be one of {}",
+                    "topic `{name}`: unknown type; the last segment must be one of {}, {}, \
+                     particles or contacts",
                     Kind::ALL
                         .iter()
                         .map(|k| k.topic())
                         .collect::<Vec<_>>()
-                        .join(", ")
+                        .join(", "),
+                    ports::RESULTS_TOPIC
                 )
             })?;
             let port =

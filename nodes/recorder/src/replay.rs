@@ -1,13 +1,13 @@
 //! [`replay`]: publishes a recording back onto its iceoryx2 services.
 //!
 //! Every message of a fixed-size type is decoded from CDR into its zero-copy type and sent with
-//! `send_copy` on the service `/dem/<run>/<topic>` opened through [`dem_bus::ports::pubsub`], in
+//! `send_copy` on the service `/dem/<run>/<topic>` opened through [`dem_ports::pubsub`], in
 //! log-time order. Same service names, same QoS, same payload bytes: a subscriber cannot tell a
 //! replay from the live run (that the bytes are the same is checked by the recorder, which
 //! counts the samples it could not record canonically, and by the tests).
 //!
 //! A replay is a publisher like any other: a subscriber that reads slower than the replay
-//! publishes loses the oldest samples beyond its buffer ([`dem_bus::ports::BUFFER`]), as it
+//! publishes loses the oldest samples beyond its buffer ([`dem_ports::BUFFER`]), as it
 //! would live. [`Speed::Recorded`] keeps the recorded spacing. iceoryx2 discards the samples a
 //! publisher leaves undelivered when it goes away, so the replay keeps its publishers for
 //! [`ReplayOptions::linger`] after the last message.
@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use dem_bus::ports::{self, Svc};
+use dem_ports::{self as ports, Svc};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::Node;
 

@@ -115,7 +115,7 @@ fn main() -> Result<()> {
             .context("installing the SIGINT/SIGTERM handler")?;
     }
     if args.exit_with_parent {
-        dem_bus::parent::stop_when_parent_exits(stop.clone(), "dem-recorder");
+        dem_ports::parent::stop_when_parent_exits(stop.clone(), "dem-recorder");
     }
     let options = WriterOptions {
         chunk_size: args.chunk_size,
