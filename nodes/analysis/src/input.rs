@@ -281,46 +281,24 @@ impl RunInput {
         let mut points = Vec::new();
         let mut seen = BTreeSet::new();
         for (k, p) in raw_points.iter().enumerate() {
-            let index = opt_u64(p, "index")
-                .ok_or_else(|| anyhow!("campaign.json: points[{k}] has no `index`"))?
-                as u32;
-            if !seen.insert(index) {
-                bail!("campaign.json: points[{k}].index = {index} appears twice");
-            }
-            let target_ratio = opt_f64(p, "target_stress_ratio").ok_or_else(|| {
-                anyhow!("campaign.json: points[{k}] (index {index}) has no `target_stress_ratio`")
-            })?;
-            let reached = key(p, "reached").and_then(Value::as_bool).unwrap_or(true);
-            let network_source = opt_str(p, "network");
-            let network = match (&network_source, reached) {
-                (_, false) => Err(format!(
-                    "point {index} (target ratio {target_ratio}) was not reached by the biaxial test"
-                )),
-                (None, true) => Err(format!(
-                    "campaign.json: points[{k}] (index {index}) has no `network` (path of its contact network)"
-                )),
-                (Some(rel), true) => {
-                    let path: PathBuf = dir.join(rel);
-                    if path.exists() {
-                        read_network(&path)
-                    } else {
-                        Err(format!(
-                            "network file {} of point {index} is missing",
-                            path.display()
-                        ))
-                    }
+            let point = parse_point(k, p, |index, rel| {
+                let path: PathBuf = dir.join(rel);
+                if path.exists() {
+                    read_network(&path)
+                } else {
+                    Err(format!(
+                        "network file {} of point {index} is missing",
+                        path.display()
+                    ))
                 }
-            };
-            points.push(PointInput {
-                index,
-                target_ratio,
-                ratio: opt_f64(p, "stress_ratio"),
-                reached,
-                fork_step: opt_u64(p, "fork_step"),
-                hold_converged: key(p, "hold.converged").and_then(Value::as_bool),
-                network_source,
-                network,
-            });
+            })?;
+            if !seen.insert(point.index) {
+                bail!(
+                    "campaign.json: points[{k}].index = {} appears twice",
+                    point.index
+                );
+            }
+            points.push(point);
         }
         let probes_path = dir.join("probes.json");
         let probes = if probes_path.exists() {
@@ -356,6 +334,43 @@ impl RunInput {
             warnings,
         })
     }
+}
+
+/// One entry `p` (number `k`) of the manifest's `points`: `index` and `target_stress_ratio`
+/// are required (the error names them); the network of a reached point with a `network` path
+/// comes from `network(index, path)`.
+pub fn parse_point(
+    k: usize,
+    p: &Value,
+    network: impl FnOnce(u32, &str) -> Result<NetworkSnapshot, String>,
+) -> Result<PointInput> {
+    let index = opt_u64(p, "index")
+        .ok_or_else(|| anyhow!("campaign.json: points[{k}] has no `index`"))?
+        as u32;
+    let target_ratio = opt_f64(p, "target_stress_ratio").ok_or_else(|| {
+        anyhow!("campaign.json: points[{k}] (index {index}) has no `target_stress_ratio`")
+    })?;
+    let reached = key(p, "reached").and_then(Value::as_bool).unwrap_or(true);
+    let network_source = opt_str(p, "network");
+    let network = match (&network_source, reached) {
+        (_, false) => Err(format!(
+            "point {index} (target ratio {target_ratio}) was not reached by the biaxial test"
+        )),
+        (None, true) => Err(format!(
+            "campaign.json: points[{k}] (index {index}) has no `network` (path of its contact network)"
+        )),
+        (Some(rel), true) => network(index, rel),
+    };
+    Ok(PointInput {
+        index,
+        target_ratio,
+        ratio: opt_f64(p, "stress_ratio"),
+        reached,
+        fork_step: opt_u64(p, "fork_step"),
+        hold_converged: key(p, "hold.converged").and_then(Value::as_bool),
+        network_source,
+        network,
+    })
 }
 
 /// The probe records of `probes.json` (an array). A record without `point` or `level` is

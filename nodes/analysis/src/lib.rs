@@ -11,6 +11,8 @@
 //! - [`input`]: what the analysis of a campaign needs ([`RunInput`]: manifest fields, a network
 //!   per investigation point, the probes), read from a run directory by
 //!   [`RunInput::from_dir`] or built by another source (live subscriber, MCAP replay).
+//! - [`live`]: the campaign's result documents and networks on its topics, assembled into a
+//!   [`RunInput`] ([`live::Assembler`]); [`sources`]: live subscribers and MCAP logs.
 //! - [`run`]: the analysis of a campaign ([`analyse`], [`analyse_run`]) and its outputs
 //!   ([`write_outputs`]: `summary.json`, `probes_analysis.csv`, figures, `report.md`).
 //! - [`figures`]: the paper's figures as SVG (plotters) and PNG (resvg, embedded font).
@@ -21,7 +23,8 @@
 //! ordered `[11, 22, 12]` with index 1 = x, 2 = y, and `12` the **tensor** shear component
 //! (engineering shear strain is `2 e12`). Rotations are counter-clockwise positive. Results
 //! are deterministic (sequential, no hash-map iteration in the numerics): bit-identical run
-//! to run. The crate does not depend on the engine.
+//! to run. The crate does not depend on the engine (only on the messages, the service QoS of
+//! `dem-ports` and the MCAP reader of `dem-recorder`).
 
 #![warn(missing_docs)]
 // Index loops over 3x3 matrices and DOF vectors read like the formulas they implement.
@@ -30,10 +33,12 @@
 pub mod error;
 pub mod figures;
 pub mod input;
+pub mod live;
 pub mod network;
 pub mod plastic;
 pub mod report;
 pub mod run;
+pub mod sources;
 pub mod stiffness;
 
 pub use error::AnalysisError;

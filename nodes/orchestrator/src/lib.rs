@@ -6,5 +6,6 @@
 pub mod campaign;
 pub mod journal;
 pub mod outputs;
+pub mod publish;
 pub mod run;
 pub mod worker;

@@ -11,7 +11,7 @@ use dem_sim::probe::HoldOutcome;
 use dem_sim::programme::Sample;
 use serde_json::json;
 
-use crate::campaign::Resolved;
+use crate::campaign::{ProbeKey, Resolved};
 use crate::journal::{Journal, Status};
 use crate::run::{Layout, RunSummary, forks_reached};
 
@@ -47,6 +47,64 @@ pub fn write_loading_curve(layout: &Layout) -> Result<()> {
         );
     }
     write_atomic(&layout.path("loading_curve.csv"), &text)
+}
+
+/// `path` relative to the run directory.
+pub fn relative(layout: &Layout, path: std::path::PathBuf) -> std::path::PathBuf {
+    path.strip_prefix(&layout.root)
+        .map(std::path::Path::to_path_buf)
+        .unwrap_or(path)
+}
+
+/// The entry of probe `key` in `probes.json` (also its `probe` document on the results topic).
+pub fn probe_entry(layout: &Layout, key: &ProbeKey, rec: &ProbeRecord) -> serde_json::Value {
+    let o = &rec.outcome;
+    json!({
+        "id": key.id(),
+        "point": key.point,
+        "direction": key.direction,
+        "level": key.level,
+        "large_set": key.large,
+        "dsigma": rec.spec.dsigma,
+        "deps": o.deps,
+        "converged": o.converged,
+        "steps": o.steps,
+        "ramp_steps": o.ramp_steps,
+        "wall_seconds": rec.wall_seconds,
+        "stress_start": o.stress_start,
+        "stress_end": o.stress_end,
+        "file": relative(layout, layout.probe(key)),
+    })
+}
+
+/// The entry of point `i` in the manifest's `points`, without its probe counts (also its
+/// `point` document on the results topic): `fork` as in [`forks_reached`], `hold` the outcome
+/// of its hold, if written.
+pub fn point_entry(
+    layout: &Layout,
+    i: usize,
+    target_ratio: f64,
+    fork: Option<&(usize, u64, f64)>,
+    hold: Option<&HoldOutcome>,
+) -> serde_json::Value {
+    let rel = |p| relative(layout, p);
+    json!({
+        "index": i,
+        "target_stress_ratio": target_ratio,
+        "reached": fork.is_some(),
+        "fork_step": fork.map(|f| f.1),
+        "stress_ratio": fork.map(|f| f.2),
+        "fork_checkpoint": fork.map(|_| rel(layout.fork(i))),
+        "checkpoint": hold.map(|_| rel(layout.point(i))),
+        "network": hold.map(|_| rel(layout.network(i))),
+        "hold": hold.map(|h| json!({
+            "file": rel(layout.hold(i)),
+            "converged": h.converged,
+            "steps": h.steps,
+            "creep": h.creep,
+            "equilibrium": h.equilibrium,
+        })),
+    })
 }
 
 /// `probes.csv`, the probe records present, and the manifest.
@@ -87,22 +145,7 @@ pub fn write_all(
                 continue;
             };
             let o = &rec.outcome;
-            probes_json.push(json!({
-                "id": key.id(),
-                "point": i,
-                "direction": key.direction,
-                "level": key.level,
-                "large_set": key.large,
-                "dsigma": rec.spec.dsigma,
-                "deps": o.deps,
-                "converged": o.converged,
-                "steps": o.steps,
-                "ramp_steps": o.ramp_steps,
-                "wall_seconds": rec.wall_seconds,
-                "stress_start": o.stress_start,
-                "stress_end": o.stress_end,
-                "file": rel(layout.probe(key)),
-            }));
+            probes_json.push(probe_entry(layout, key, &rec));
             let angle = f64::from(key.direction) * 360.0 / f64::from(r.probes.directions);
             let _ = writeln!(
                 csv,
@@ -127,29 +170,14 @@ pub fn write_all(
                 o.equilibrium.kinetic
             );
         }
-        points.push(json!({
-            "index": i,
-            "target_stress_ratio": ratio_target,
-            "reached": fork.is_some(),
-            "fork_step": fork.map(|f| f.1),
-            "stress_ratio": fork.map(|f| f.2),
-            "fork_checkpoint": fork.map(|_| rel(layout.fork(i))),
-            "checkpoint": hold.as_ref().map(|_| rel(layout.point(i))),
-            "network": hold.as_ref().map(|_| rel(layout.network(i))),
-            "hold": hold.as_ref().map(|h| json!({
-                "file": rel(layout.hold(i)),
-                "converged": h.converged,
-                "steps": h.steps,
-                "creep": h.creep,
-                "equilibrium": h.equilibrium,
-            })),
-            "probes": {
-                "total": rose.len(),
-                "done": counts[0],
-                "not_converged": counts[1],
-                "failed": counts[2],
-            },
-        }));
+        let mut entry = point_entry(layout, i, *ratio_target, fork, hold.as_ref());
+        entry["probes"] = json!({
+            "total": rose.len(),
+            "done": counts[0],
+            "not_converged": counts[1],
+            "failed": counts[2],
+        });
+        points.push(entry);
     }
     write_atomic(&layout.path("probes.csv"), &csv)?;
     write_atomic(
@@ -157,8 +185,8 @@ pub fn write_all(
         &serde_json::to_string_pretty(&probes_json)?,
     )?;
     let biaxial = journal.detail("biaxial");
-    let mcap: Vec<_> = (0..r.workers)
-        .map(|k| layout.mcap(&format!("{}_w{k}", r.name)))
+    let mcap: Vec<_> = std::iter::once(layout.mcap(&r.name))
+        .chain((0..r.workers).map(|k| layout.mcap(&format!("{}_w{k}", r.name))))
         .filter(|p| p.exists())
         .map(rel)
         .collect();

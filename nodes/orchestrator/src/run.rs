@@ -34,6 +34,11 @@ pub struct Options {
     /// Engine threads of each worker for the jobs that run side by side (default: cores /
     /// workers); results do not depend on it.
     pub engine_threads: Option<usize>,
+    /// Subscribers of the campaign's results (`crate::publish`) besides its recorder, e.g. a
+    /// live analysis: the first publication waits for them.
+    pub result_subscribers: usize,
+    /// Longest wait for those subscribers (and the recorder); zero: do not wait.
+    pub subscriber_wait: Duration,
 }
 
 /// What a campaign job is.
@@ -397,6 +402,15 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
     }
     let servo = servo_args(r, false)?;
     let prep_servo = servo_args(r, true)?;
+    // the results on /dem/<name>/ (and the campaign's recorder), caught up with the disk
+    let mut results = crate::publish::Results::start(
+        r,
+        &layout,
+        &opts.bin_dir,
+        opts.result_subscribers,
+        opts.subscriber_wait,
+    )?;
+    publish_results(&mut results, r, &layout, &journal);
 
     // the workers
     let (res_tx, res_rx) = mpsc::channel::<FromWorker>();
@@ -527,6 +541,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
             }
         }
         journal.save(&layout.journal())?;
+        publish_results(&mut results, r, &layout, &journal);
     }
     for tx in &senders {
         let _ = tx.send(ToWorker::Stop);
@@ -554,7 +569,22 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
         worker_restarts: restarts,
     };
     outputs::write_all(r, &layout, &journal, &summary).context("writing the outputs")?;
+    if let Err(e) = results.end(r, &layout, &journal, summary.complete) {
+        eprintln!("dem-orchestrator: publishing the end of the results: {e:#}");
+    }
     Ok(summary)
+}
+
+/// Publishes what is new (best effort: the results are on disk whatever happens).
+fn publish_results(
+    results: &mut crate::publish::Results,
+    r: &Resolved,
+    layout: &Layout,
+    journal: &Journal,
+) {
+    if let Err(e) = results.sync(r, layout, journal, false) {
+        eprintln!("dem-orchestrator: publishing results: {e:#}");
+    }
 }
 
 /// Progress bars (stages; probes with ETA) and the campaign's progress topic.

@@ -103,6 +103,16 @@ pub struct Worker {
     threads: usize,
 }
 
+/// Starts a node (its own process group, output appended to `log`).
+pub(crate) fn spawn_node(bin: &Path, args: &[String], log: &Path) -> Result<Child> {
+    spawn(bin, args, log)
+}
+
+/// Stops a node started by [`spawn_node`] (SIGTERM, then SIGKILL after 5 s).
+pub(crate) fn stop_node(child: &mut Option<Child>) {
+    stop(child)
+}
+
 fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child> {
     spawn_with(bin, args, log, &[])
 }

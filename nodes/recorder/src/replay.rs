@@ -18,11 +18,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use dem_msgs::{ContactRecord, ParticleRecord, SnapshotHeader};
 use dem_ports::{self as ports, Svc};
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::prelude::Node;
+use iceoryx2::prelude::{AllocationStrategy, Node, ZeroCopySend};
 
-use crate::kinds::{AnyMessage, FixedMessage, Kind};
+use crate::kinds::{AnyMessage, FixedMessage, Kind, SliceKind};
 use crate::reader::{McapReader, RecordedMessage, Recording, topic_matches};
 use crate::with_fixed_kind;
 
@@ -77,7 +78,7 @@ impl Default for ReplayOptions {
 pub struct ReplayCounts {
     /// Messages published.
     pub published: BTreeMap<String, u64>,
-    /// Messages selected but not publishable (snapshots, names outside `/dem/<run>/`).
+    /// Messages selected but not publishable (unknown types, names outside `/dem/<run>/`).
     pub skipped: BTreeMap<String, u64>,
 }
 
@@ -132,11 +133,85 @@ impl<T: FixedMessage> Sink for Pub<T> {
 
 fn sink<T: FixedMessage>(node: &Node<Svc>, run: &str, name: &str) -> Result<Box<dyn Sink>> {
     let topic = dem_msgs::topic(run, name)?;
-    let publisher = ports::pubsub::<T>(node, run, name)?
-        .publisher_builder()
+    let factory = ports::pubsub_for::<T>(node, run, name)?;
+    let builder = if ports::is_results_topic(name) {
+        ports::results_publisher(&factory)
+    } else {
+        factory.publisher_builder()
+    };
+    let publisher = builder
         .create()
         .with_context(|| format!("creating a publisher on {topic}"))?;
     Ok(Box::new(Pub::<T> { topic, publisher }))
+}
+
+struct SlicePub<T: std::fmt::Debug + Copy + ZeroCopySend + 'static> {
+    topic: String,
+    publisher: Publisher<Svc, [T], SnapshotHeader>,
+    /// The header and records of a message of this topic's type.
+    parts: fn(&AnyMessage) -> Option<(SnapshotHeader, &[T])>,
+}
+
+impl<T: std::fmt::Debug + Copy + ZeroCopySend + 'static> Sink for SlicePub<T> {
+    fn send(&self, m: &AnyMessage) -> Result<()> {
+        let Some((header, records)) = (self.parts)(m) else {
+            bail!(
+                "{}: a {} message on a slice topic",
+                self.topic,
+                m.type_name()
+            );
+        };
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(records.len())
+            .with_context(|| format!("loaning a slice of {} on {}", records.len(), self.topic))?;
+        *sample.user_header_mut() = header;
+        sample
+            .write_from_fn(|k| records[k])
+            .send()
+            .with_context(|| format!("publishing on {}", self.topic))?;
+        Ok(())
+    }
+}
+
+fn slice_sink<T: std::fmt::Debug + Copy + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    run: &str,
+    name: &str,
+    initial: usize,
+    parts: fn(&AnyMessage) -> Option<(SnapshotHeader, &[T])>,
+) -> Result<Box<dyn Sink>> {
+    let topic = dem_msgs::topic(run, name)?;
+    let factory = ports::slice_pubsub_for::<T>(node, run, name)?;
+    let builder = if ports::is_results_topic(name) {
+        ports::results_publisher(&factory)
+    } else {
+        factory.publisher_builder()
+    };
+    let publisher = builder
+        .initial_max_slice_len(initial.max(1))
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .with_context(|| format!("creating a slice publisher on {topic}"))?;
+    Ok(Box::new(SlicePub::<T> {
+        topic,
+        publisher,
+        parts,
+    }))
+}
+
+fn particle_parts(m: &AnyMessage) -> Option<(SnapshotHeader, &[ParticleRecord])> {
+    match m {
+        AnyMessage::ParticleSnapshot(s) => Some((s.header, &s.particles)),
+        _ => None,
+    }
+}
+
+fn contact_parts(m: &AnyMessage) -> Option<(SnapshotHeader, &[ContactRecord])> {
+    match m {
+        AnyMessage::ContactSnapshot(s) => Some((s.header, &s.contacts)),
+        _ => None,
+    }
 }
 
 impl ReplayOptions {
@@ -198,10 +273,30 @@ pub fn replay_recording(
             continue;
         }
         let kind = Kind::from_type_name(m.message.type_name());
-        match (kind, split_topic(topic)) {
-            (Some(kind), Some((run, name))) => {
+        let slice = SliceKind::from_type_name(m.message.type_name());
+        match (kind, slice, split_topic(topic)) {
+            (Some(kind), _, Some((run, name))) => {
                 let run = options.run.as_deref().unwrap_or(run);
                 let s = with_fixed_kind!(kind, T => sink::<T>(&node, run, name))?;
+                sinks.insert(topic, s);
+            }
+            (None, Some(slice), Some((run, name))) => {
+                let run = options.run.as_deref().unwrap_or(run);
+                // sized for the largest message of the topic
+                let largest = selected
+                    .iter()
+                    .filter(|x| *x.topic == *topic)
+                    .map(|x| match &x.message {
+                        AnyMessage::ParticleSnapshot(s) => s.particles.len(),
+                        AnyMessage::ContactSnapshot(s) => s.contacts.len(),
+                        _ => 0,
+                    })
+                    .max()
+                    .unwrap_or(1);
+                let s = match slice {
+                    SliceKind::Particles => slice_sink(&node, run, name, largest, particle_parts)?,
+                    SliceKind::Contacts => slice_sink(&node, run, name, largest, contact_parts)?,
+                };
                 sinks.insert(topic, s);
             }
             _ => {

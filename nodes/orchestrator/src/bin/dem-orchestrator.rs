@@ -2,9 +2,11 @@
 //! summary as the last line of stdout; exit status 0 when the campaign is complete, 2 when a
 //! signal interrupted it (run the same command again to resume), 1 on error.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
@@ -34,6 +36,14 @@ struct Args {
     /// Engine threads of each worker for probes and holds (default: cores / workers).
     #[arg(long)]
     engine_threads: Option<usize>,
+    /// Start `dem-analysis --live <name> --out <output>/analysis_live` before the workers: it
+    /// follows the results on /dem/<name>/ as they arrive; wait for it at the end.
+    #[arg(long)]
+    live_analysis: bool,
+    /// Longest wait, seconds, for the live analysis and the campaign's recorder to attach
+    /// before the first result is published (0: do not wait).
+    #[arg(long, default_value_t = 10.0)]
+    subscriber_wait: f64,
     /// Do not run the analysis at the end of a complete campaign.
     #[arg(long)]
     no_analysis: bool,
@@ -41,6 +51,47 @@ struct Args {
     /// `probe_` re-runs every probe, `probe_p1_` those of point 1): they run again.
     #[arg(long)]
     forget: Vec<String>,
+}
+
+/// Starts `dem-analysis --live` for campaign `name` (its log in `<output>/logs`).
+fn start_live_analysis(name: &str, output: &Path, bin_dir: &Path) -> Result<Child> {
+    use std::os::unix::process::CommandExt;
+    let logs = output.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    let log = logs.join(format!("{name}.analysis_live.log"));
+    let out = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+    let err = out.try_clone().context("cloning a log handle")?;
+    let bin = bin_dir.join("dem-analysis");
+    Command::new(&bin)
+        .args(["--live", name, "--out"])
+        .arg(output.join("analysis_live"))
+        .args(["--exit-with-parent", "--node-name"])
+        .arg(format!("analysis_live_{name}"))
+        // its own process group: a Ctrl-C reaches the orchestrator, which ends the results
+        .process_group(0)
+        .env("IOX2_LOG_LEVEL", "error")
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("starting {}", bin.display()))
+}
+
+/// Waits for `child` up to `timeout` (then kills it); describes how it ended.
+fn wait_child(child: &mut Child, timeout: Duration) -> String {
+    let deadline = Instant::now() + timeout;
+    loop {
+        match child.try_wait() {
+            Ok(Some(s)) => return s.to_string(),
+            Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+            Ok(None) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return format!("killed after {} s", timeout.as_secs());
+            }
+            Err(e) => return format!("unknown ({e})"),
+        }
+    }
 }
 
 fn main() -> Result<()> {
@@ -72,8 +123,28 @@ fn main() -> Result<()> {
         max_deaths: 3,
         forget: args.forget.clone(),
         engine_threads: args.engine_threads,
+        result_subscribers: usize::from(args.live_analysis),
+        subscriber_wait: Duration::from_secs_f64(args.subscriber_wait.max(0.0)),
     };
-    let summary = run_campaign(&resolved, &opts, stop)?;
+    let mut live = if args.live_analysis {
+        Some(start_live_analysis(
+            &resolved.name,
+            &resolved.output,
+            &opts.bin_dir,
+        )?)
+    } else {
+        None
+    };
+    let summary = run_campaign(&resolved, &opts, stop);
+    if let Some(child) = &mut live {
+        // it ends with the `end` document of run_campaign (or with this process)
+        let status = wait_child(child, Duration::from_secs(600));
+        eprintln!(
+            "dem-orchestrator: live analysis in {}: {status}",
+            resolved.output.join("analysis_live").display()
+        );
+    }
+    let summary = summary?;
     if summary.complete && !args.no_analysis {
         // the main job ends with the analysis of the run directory (stiffness, flow rule,
         // figures, summary.json, report.md in <output>/analysis)
