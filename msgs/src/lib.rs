@@ -23,6 +23,7 @@ mod check;
 mod codes;
 mod error;
 mod names;
+pub mod package;
 mod ros;
 mod snapshot;
 mod strings;
