@@ -675,7 +675,7 @@ fn plastic_fig(a: &RunAnalysis, p: &PointAnalysis, s: &SetAnalysis) -> Option<Fi
         set_tag(s)
     );
     let pts = loading_points(pl, pr);
-    let ymax = pts.iter().map(|v| v.1).fold(pl.threshold, f64::max);
+    let ymax = pts.iter().map(|v| v.1).fold(pl.noise_floor, f64::max);
     let (f, unit) = scale_for(ymax);
     let svg = svg_doc(W, H, |root| {
         let xmax = pts.iter().map(|v| v.0).fold(0.0, f64::max).max(1e-30);
@@ -693,7 +693,7 @@ fn plastic_fig(a: &RunAnalysis, p: &PointAnalysis, s: &SetAnalysis) -> Option<Fi
             .filter(|v| v.2 <= pl.linear_range.last_level)
             .map(|v| v.0)
             .fold(0.0, f64::max);
-        let line = |x: f64| (x * pr / yf.e_p + yf.offset) * f;
+        let line = |x: f64| yf.predict(x * pr) * f;
         let y_lin = pts
             .iter()
             .filter(|v| v.2 <= pl.linear_range.last_level)
@@ -705,7 +705,7 @@ fn plastic_fig(a: &RunAnalysis, p: &PointAnalysis, s: &SetAnalysis) -> Option<Fi
         )))
         .map_err(de)?
         .label(format!(
-            "linear range: levels {}..{} (tolerance {})",
+            "linear range: levels {}..{} (RMS residual ≤ {} of the mean)",
             pl.linear_range.first_level, pl.linear_range.last_level, pl.linear_range.tolerance
         ))
         .legend(|(x, y)| {
@@ -716,19 +716,19 @@ fn plastic_fig(a: &RunAnalysis, p: &PointAnalysis, s: &SetAnalysis) -> Option<Fi
         });
         dashed(
             &mut c,
-            (0.0, pl.threshold * f),
-            (xr.1, pl.threshold * f),
+            (0.0, pl.noise_floor * f),
+            (xr.1, pl.noise_floor * f),
             BLACK.mix(0.4).stroke_width(1),
             60,
         )?;
         c.draw_series(std::iter::once(PathElement::new(
-            vec![(0.0, pl.threshold * f), (0.0, pl.threshold * f)],
+            vec![(0.0, pl.noise_floor * f), (0.0, pl.noise_floor * f)],
             BLACK.mix(0.4).stroke_width(1),
         )))
         .map_err(de)?
         .label(format!(
-            "noise threshold {:.2e} (3 × noise floor)",
-            pl.threshold
+            "noise floor {:.2e} (noise of level {}, the first above noise)",
+            pl.noise_floor, pl.noise_floor_level
         ))
         .legend(|(x, y)| {
             PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.4).stroke_width(1))
@@ -768,7 +768,7 @@ fn plastic_fig(a: &RunAnalysis, p: &PointAnalysis, s: &SetAnalysis) -> Option<Fi
     Some(Figure {
         name: format!("plastic_p{}{}", p.summary.index, set_suffix(s)),
         caption: format!(
-            "{caption}: ‖δε^P‖ against the active part δσ·ξ of the loading probes (δσ·ξ ≥ 0), all amplitudes, with the fitted flow rule ‖δε^P‖ = δσ·ξ/E_P + offset and the linear range framed (paper Figs 7-9)."
+            "{caption}: ‖δε^P‖ against the active part δσ·ξ of the loading probes (δσ·ξ ≥ 0), all amplitudes, with the fitted flow rule ‖δε^P‖ = max(0, δσ·ξ/E_P + offset) and the linear range framed (paper Figs 7-9)."
         ),
         svg,
     })
@@ -827,7 +827,7 @@ fn plastic_all(a: &RunAnalysis) -> Option<Figure> {
             c.draw_series(LineSeries::new(
                 (0..=20).map(|j| {
                     let x = x_lin * j as f64 / 20.0;
-                    (x, (x * pr / yf.e_p + yf.offset) * f)
+                    (x, yf.predict(x * pr) * f)
                 }),
                 color(k).stroke_width(2),
             ))

@@ -90,9 +90,11 @@ pub fn report_md(
     o.push_str(
         "Conventions: stresses and strains compression positive, components (11, 22, 12) with 1 = x (lateral) and 2 = y (axial), 12 the tensor shear. \
 Stiffness: the elastic matrix of every force-carrying contact (K_N, K_T, sliding contacts included), rattlers removed recursively, static condensation to the 3x3 C (no geometric term; its relative effect is reported). \
-δε^E = S δσ with S = C⁻¹, δε^P = δε − δε^E. π: principal axis of the δε^P above 3× the noise floor (largest |δε| of the zero-amplitude control probe), angle from the ε11 axis (135° isochoric, larger dilatant). \
-ξ: the direction minimising the scatter of ‖δε^P‖ against δσ·ξ (δσ·ξ ≥ 0), E_P the inverse slope of the fitted line (with an offset). \
-Linear range: the levels over which that line reproduces every loading probe within the tolerance (homogeneity of degree 1). Full numbers in `summary.json`, per-probe δε^E and δε^P in `probes_analysis.csv`.\n\n",
+δε^E = S δσ with S = C⁻¹, δε^P = δε − δε^E. Loading probes: δσ·ξ ≥ 0; unloading: δσ·ξ < 0 (elastic by the flow rule). \
+Noise of a level: max(largest ‖δε‖ of the zero-amplitude control probe, RMS ‖δε^P‖ of the unloading probes of the level: the error of the elastic prediction); a level is above noise when its largest loading ‖δε^P‖ exceeds 10× (level_noise_factor) its noise; the noise-floor level a is the smallest level from which every level is above noise. \
+π: principal axis of the δε^P above 3× (noise_factor) the noise of their level, angle from the ε11 axis (135° isochoric, larger dilatant). \
+ξ: the direction minimising the squared residuals of the flow rule ‖δε^P‖ = max(0, δσ·ξ/E_P + offset) (loading probes) and ‖δε^P‖ = 0 (unloading) on the levels of the linear range; E_P the inverse slope; a negative offset is the paper's restored elastic region. \
+Linear range [a, b]: b the largest level such that the fit on levels a..b has ρ = RMS residual / mean ‖δε^P‖ of its loading probes ≤ the tolerance (homogeneity of degree 1 with an offset); ξ and the classification are iterated to a fixed point. Full numbers in `summary.json`, per-probe δε^E and δε^P in `probes_analysis.csv`.\n\n",
     );
 
     o.push_str("## Summary per investigation point\n\n");
@@ -186,7 +188,7 @@ Linear range: the levels over which that line reproduces every loading probe wit
             if let Some(r) = &ps.result {
                 let _ = writeln!(
                     o,
-                    "Plastic analysis ({} set, level unit |δσ|/P = {:.3e}): π = {:.2}° (spread {:.2}°, {} plastic probes, {} against), ξ = {:.2}°, ξ − π = {:.2}°, E_P = {:.4e} (E_P/P = {:.4e}), offset {:.3e} = {:.1} noise floors, R² = {:.4}, RMS residual {:.2e}, unloading RMS ‖δε^P‖ {:.2e} ({} loading / {} unloading probes on levels {}..{}); linear range levels {}..{} (relative residual per level: {}).\n",
+                    "Plastic analysis ({} set, level unit |δσ|/P = {:.3e}): π = {:.2}° (spread {:.2}°, {} plastic probes, {} against), ξ = {:.2}°, ξ − π = {:.2}°, E_P = {:.4e} (E_P/P = {:.4e}), offset {:.3e} (elastic region δσ·ξ/P < {:.3e}), R² = {:.4}, RMS residual {:.2e} ({:.1} % of the mean ‖δε^P‖), unloading RMS ‖δε^P‖ {:.2e} ({} loading / {} unloading probes on levels {}..{}, {} iterations). Noise: control probe {:.2e}, noise-floor level {} (noise {:.2e}). Linear range levels {}..{}, ρ(a..k) ≤ {} (ρ per k: {}).\n",
                     ps.set,
                     ps.level_unit_over_p,
                     r.pi_deg,
@@ -198,27 +200,33 @@ Linear range: the levels over which that line reproduces every loading probe wit
                     r.e_p,
                     r.e_p_over_p,
                     r.offset,
-                    r.offset_over_noise,
+                    r.elastic_limit_over_p,
                     r.r2,
                     r.rms_residual,
+                    100.0 * r.relative_rms_residual,
                     r.unloading_rms,
                     r.loading,
                     r.unloading,
                     r.fit_levels[0],
                     r.fit_levels[1],
+                    r.iterations,
+                    r.control_noise,
+                    r.noise_floor_level,
+                    r.noise_floor,
                     r.linear_range[0],
                     r.linear_range[1],
-                    r.max_relative_residual
+                    r.linearity_tolerance,
+                    r.range_residual
                         .iter()
                         .map(|(k, v)| format!("{k}: {v:.3}"))
                         .collect::<Vec<_>>()
                         .join(", "),
                 );
-                o.push_str("| level | \\|δσ\\|/P | probes | plastic | loading | max ‖δε^P‖ | RMS ‖δε^P‖ loading | RMS ‖δε^P‖ unloading |\n|---|---|---|---|---|---|---|---|\n");
+                o.push_str("| level | \\|δσ\\|/P | probes | plastic | loading | max ‖δε^P‖ | RMS ‖δε^P‖ loading | RMS ‖δε^P‖ unloading | noise | max loading / noise | above noise | relative residual of the fit |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
                 for l in &r.per_level {
                     let _ = writeln!(
                         o,
-                        "| {} | {:.3e} | {} | {} | {} | {:.3e} | {:.3e} | {:.3e} |",
+                        "| {} | {:.3e} | {} | {} | {} | {:.3e} | {:.3e} | {:.3e} | {:.3e} | {:.1} | {} | {:.3} |",
                         l.level,
                         l.amplitude_over_p,
                         l.probes,
@@ -226,7 +234,11 @@ Linear range: the levels over which that line reproduces every loading probe wit
                         l.loading,
                         l.max_norm_p,
                         l.rms_norm_p_loading,
-                        l.rms_norm_p_unloading
+                        l.rms_norm_p_unloading,
+                        l.noise,
+                        l.signal_to_noise,
+                        if l.above_noise { "yes" } else { "no" },
+                        l.relative_residual
                     );
                 }
                 o.push('\n');

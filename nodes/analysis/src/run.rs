@@ -211,11 +211,19 @@ pub struct PlasticSummary {
 /// The numbers of a successful plastic analysis.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PlasticResult {
-    /// Noise floor (largest `|deps|` of the control probes), strain.
+    /// Largest `|deps|` of the zero-amplitude control probes, strain.
+    pub control_noise: f64,
+    /// The noise-floor level `a`: the smallest level such that it and every larger level
+    /// are above noise (largest loading `|deps_P|` > `level_noise_factor` x the level's noise).
+    pub noise_floor_level: u32,
+    /// Noise floor: the noise of level `a`, `max(control, RMS |deps_P| of its unloading
+    /// probes)`, strain.
     pub noise_floor: f64,
-    /// Plastic threshold `noise_factor * noise_floor`, strain.
+    /// Plastic threshold at level `a`, `noise_factor * noise_floor`, strain.
     pub threshold: f64,
-    /// Plastic probes (above the threshold) / probes with level > 0.
+    /// xi <-> classification iterations done.
+    pub iterations: u32,
+    /// Plastic probes (`|deps_P|` above `noise_factor` x the noise of their level).
     pub plastic_probes: usize,
     /// Flow direction `pi`: angle from the eps11 axis, degrees in [0, 360) (135 isochoric).
     pub pi_deg: f64,
@@ -235,14 +243,18 @@ pub struct PlasticResult {
     pub e_p: f64,
     /// `E_P / P`.
     pub e_p_over_p: f64,
-    /// Offset of the line `|deps_P| = dsigma.xi / E_P + offset`, strain.
+    /// Offset of the line `|deps_P| = max(0, dsigma.xi / E_P + offset)`, strain.
     pub offset: f64,
+    /// `max(0, -offset E_P) / P`: the extent of the restored elastic region along xi.
+    pub elastic_limit_over_p: f64,
     /// `offset / noise_floor` (the paper's "restored elastic region" is many noise floors).
     pub offset_over_noise: f64,
     /// R^2 of the loading probes (`dsigma . xi >= 0`).
     pub r2: f64,
     /// RMS residual of the loading probes, strain.
     pub rms_residual: f64,
+    /// `rms_residual` / mean `|deps_P|` of the loading probes of the fit.
+    pub relative_rms_residual: f64,
     /// RMS `|deps_P|` of the unloading probes, strain.
     pub unloading_rms: f64,
     /// Loading / unloading probes of the fit.
@@ -251,13 +263,14 @@ pub struct PlasticResult {
     pub unloading: usize,
     /// Levels the fit used, inclusive.
     pub fit_levels: [u32; 2],
-    /// Linear range: first level above the noise, last level of homogeneity of degree 1.
+    /// Linear range `[a, b]`: `a` the noise-floor level, `b` the largest level with
+    /// `rho(a..b) <= linearity_tolerance`.
     pub linear_range: [u32; 2],
-    /// Tolerance of the linear-range test (relative).
+    /// Tolerance on `rho` (relative RMS residual of the loading probes of the range).
     pub linearity_tolerance: f64,
-    /// Per level k: largest relative residual of the fit on levels first..k.
-    pub max_relative_residual: Vec<(u32, f64)>,
-    /// Recommended levels `[first above noise, end of linear range]`.
+    /// Per level k >= a: `rho(a..k)` of the fit on levels a..k (xi refitted).
+    pub range_residual: Vec<(u32, f64)>,
+    /// Recommended levels `[a, b]` (the linear range).
     pub recommended_levels: [u32; 2],
     /// The same as `|dsigma| / P` (mean amplitude of the probes of those levels).
     pub recommended_amplitude_over_p: [f64; 2],
@@ -284,6 +297,14 @@ pub struct LevelStats {
     pub rms_norm_p_loading: f64,
     /// RMS `|deps_P|` of the unloading probes (`dsigma . xi < 0`), strain.
     pub rms_norm_p_unloading: f64,
+    /// Noise of the level, `max(control, rms_norm_p_unloading)`, strain.
+    pub noise: f64,
+    /// Largest loading `|deps_P|` / noise.
+    pub signal_to_noise: f64,
+    /// `signal_to_noise > level_noise_factor`.
+    pub above_noise: bool,
+    /// RMS residual of the loading probes under the final fit / their mean `|deps_P|`.
+    pub relative_residual: f64,
 }
 
 fn per_level(a: &PlasticAnalysis, pressure: f64) -> Vec<LevelStats> {
@@ -307,6 +328,7 @@ fn per_level(a: &PlasticAnalysis, pressure: f64) -> Vec<LevelStats> {
         .into_iter()
         .map(|l| {
             let rs: Vec<_> = a.probes.iter().filter(|r| r.level == l).collect();
+            let noise = a.levels.iter().find(|n| n.level == l);
             let (mut load, mut unload) = (Vec::new(), Vec::new());
             for r in &rs {
                 if r.dsigma[0] * xi[0] + r.dsigma[1] * xi[1] >= 0.0 {
@@ -328,6 +350,15 @@ fn per_level(a: &PlasticAnalysis, pressure: f64) -> Vec<LevelStats> {
                 max_norm_p: rs.iter().map(|r| r.norm_p).fold(0.0, f64::max),
                 rms_norm_p_loading: rms(&load),
                 rms_norm_p_unloading: rms(&unload),
+                noise: noise.map_or(f64::NAN, |n| n.noise),
+                signal_to_noise: noise.map_or(f64::NAN, |n| n.signal_to_noise),
+                above_noise: noise.is_some_and(|n| n.above_noise),
+                relative_residual: a
+                    .linear_range
+                    .level_residual
+                    .iter()
+                    .find(|(k, _)| *k == l)
+                    .map_or(f64::NAN, |(_, v)| *v),
             }
         })
         .collect()
@@ -497,8 +528,11 @@ fn plastic_set(
         SMALL_UNIT
     };
     let result = plastic.as_ref().ok().map(|a| PlasticResult {
+        control_noise: a.control_noise,
+        noise_floor_level: a.noise_floor_level,
         noise_floor: a.noise_floor,
         threshold: a.threshold,
+        iterations: a.iterations,
         plastic_probes: a.probes.iter().filter(|r| r.plastic).count(),
         pi_deg: a.flow.angle_deg,
         pi: a.flow.pi,
@@ -510,6 +544,7 @@ fn plastic_set(
         e_p: a.yield_fit.e_p,
         e_p_over_p: a.yield_fit.e_p_over_p,
         offset: a.yield_fit.offset,
+        elastic_limit_over_p: a.yield_fit.elastic_limit / pressure,
         offset_over_noise: if a.noise_floor > 0.0 {
             a.yield_fit.offset / a.noise_floor
         } else {
@@ -517,13 +552,14 @@ fn plastic_set(
         },
         r2: a.yield_fit.r2,
         rms_residual: a.yield_fit.rms_residual,
+        relative_rms_residual: a.yield_fit.relative_rms_residual,
         unloading_rms: a.yield_fit.unloading_rms,
         loading: a.yield_fit.loading,
         unloading: a.yield_fit.unloading,
         fit_levels: a.yield_fit.levels,
         linear_range: [a.linear_range.first_level, a.linear_range.last_level],
         linearity_tolerance: a.linear_range.tolerance,
-        max_relative_residual: a.linear_range.max_relative_residual.clone(),
+        range_residual: a.linear_range.range_residual.clone(),
         recommended_levels: a.recommended_levels,
         recommended_amplitude_over_p: [
             amplitude_of(&probes, a.recommended_levels[0], pressure),
@@ -683,17 +719,6 @@ fn analyse_point(
             continue;
         }
         let (ps, sa) = plastic_set(name, set, &st.s, pressure, popts, measured);
-        if let Some(r) = &ps.result
-            && r.unloading_rms > 10.0 * r.noise_floor
-        {
-            warnings.push(format!(
-                "point {} ({name} set): the unloading probes (dsigma . xi < 0, elastic by the flow rule) have RMS |deps_P| = {:.2e}, {:.0} x the noise floor {:.2e} of the control probe: the plastic threshold underestimates the measurement error",
-                p.index,
-                r.unloading_rms,
-                r.unloading_rms / r.noise_floor.max(1e-300),
-                r.noise_floor
-            ));
-        }
         if large {
             summary.plastic_large = Some(ps);
         } else {

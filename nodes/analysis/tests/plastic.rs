@@ -168,8 +168,8 @@ fn recovers_flow_rule() {
 }
 
 /// The response stops being homogeneous of degree 1 above level 8 (plastic part 25 % larger
-/// per level): the linear range ends at 8 (tolerance 10 %), and xi, E_P are still recovered
-/// from levels 1..8.
+/// per level): the linear range ends at 8 (tolerance 10 % on the relative RMS residual), and
+/// xi, E_P are still recovered from levels 1..8.
 #[test]
 fn linear_range_end() {
     let t = Truth {
@@ -177,13 +177,11 @@ fn linear_range_end() {
         excess: 0.25,
         ..Default::default()
     };
-    let a = analyse_probes(
-        &campaign(&t, 5),
-        &compliance(),
-        P,
-        &PlasticOptions::default(),
-    )
-    .unwrap();
+    let tol = PlasticOptions {
+        linearity_tolerance: 0.1,
+        ..Default::default()
+    };
+    let a = analyse_probes(&campaign(&t, 5), &compliance(), P, &tol).unwrap();
     println!("{:?}\n{:?}", a.linear_range, a.yield_fit);
     assert_eq!(a.linear_range.first_level, 1);
     assert_eq!(a.linear_range.last_level, 8, "{:?}", a.linear_range);
@@ -191,21 +189,26 @@ fn linear_range_end() {
     assert_eq!(a.yield_fit.levels, [1, 8]);
     assert!(angle_diff(a.yield_fit.angle_deg, t.xi_deg).abs() < 0.5);
     assert!((a.yield_fit.e_p / t.e_p - 1.0).abs() < 0.01);
+    // rho(1..k) is within the tolerance up to 8 and beyond it from 9 on
+    for &(k, rho) in &a.linear_range.range_residual {
+        assert_eq!(rho <= 0.1, k <= 8, "rho(1..{k}) = {rho}");
+    }
     // a forced range is used as given
     let opts = PlasticOptions {
         levels: Some([2, 6]),
-        ..Default::default()
+        ..tol
     };
     let b = analyse_probes(&campaign(&t, 5), &compliance(), P, &opts).unwrap();
     assert_eq!(b.yield_fit.levels, [2, 6]);
 }
 
-/// A large control-probe noise puts level 1 below the plastic threshold: the recommended
-/// range starts at level 2.
+/// A large control-probe noise (7.1e-7, above the RMS |deps_P| of the unloading probes)
+/// puts levels 1-2 below 10x the noise (largest loading |deps_P| 2.9e-6 and 5.9e-6, level 3
+/// 8.7e-6): the noise-floor level and the recommended range start at level 3.
 #[test]
 fn noise_floor_sets_first_level() {
     let t = Truth {
-        control: [1e-6, 1e-6, 0.0],
+        control: [5e-7, 5e-7, 0.0],
         noise: 1e-9,
         ..Default::default()
     };
@@ -216,10 +219,24 @@ fn noise_floor_sets_first_level() {
         &PlasticOptions::default(),
     )
     .unwrap();
-    assert!((a.noise_floor - 2f64.sqrt() * 1e-6).abs() < 1e-15);
+    assert!((a.control_noise - 2f64.sqrt() * 5e-7).abs() < 1e-15);
+    assert!((a.noise_floor - a.control_noise).abs() < 1e-15);
     assert!((a.threshold - 3.0 * a.noise_floor).abs() < 1e-15);
-    assert_eq!(a.linear_range.first_level, 2);
-    assert!(a.probes.iter().filter(|r| r.level == 1).all(|r| !r.plastic));
+    assert_eq!(a.noise_floor_level, 3);
+    assert_eq!(a.linear_range.first_level, 3);
+    assert_eq!(a.recommended_levels, [3, 12]);
+    let above: Vec<bool> = a.levels.iter().map(|n| n.above_noise).collect();
+    assert_eq!(above, [[false; 2].as_slice(), &[true; 10]].concat());
+    // unloading probes are at the noise: none is plastic
+    let xi = [t.xi_deg.to_radians().cos(), t.xi_deg.to_radians().sin()];
+    assert!(
+        a.probes
+            .iter()
+            .filter(|r| r.dsigma[0] * xi[0] + r.dsigma[1] * xi[1] < 0.0)
+            .all(|r| !r.plastic)
+    );
+    assert!(angle_diff(a.yield_fit.angle_deg, t.xi_deg).abs() < 0.5);
+    assert!((a.yield_fit.e_p / t.e_p - 1.0).abs() < 0.01);
 }
 
 #[test]
@@ -232,14 +249,29 @@ fn bad_probe_input_is_named() {
     let probes = campaign(&t, 1);
     let err = analyse_probes(&probes, &compliance(), 0.0, &PlasticOptions::default()).unwrap_err();
     assert!(err.to_string().starts_with("pressure = 0"), "{err}");
-    let no_control: Vec<ProbeSample> = probes.iter().copied().filter(|p| p.level > 0).collect();
-    let err =
-        analyse_probes(&no_control, &compliance(), P, &PlasticOptions::default()).unwrap_err();
-    assert!(matches!(err, AnalysisError::Probes(_)), "{err}");
-    // with an explicit noise floor it runs
     let opts = PlasticOptions {
-        min_noise_floor: 1e-8,
+        iterations: 0,
         ..Default::default()
     };
-    assert!(analyse_probes(&no_control, &compliance(), P, &opts).is_ok());
+    let err = analyse_probes(&probes, &compliance(), P, &opts).unwrap_err();
+    assert!(
+        err.to_string().starts_with("options.iterations = 0"),
+        "{err}"
+    );
+    // without a control probe the unloading probes give the noise
+    let no_control: Vec<ProbeSample> = probes.iter().copied().filter(|p| p.level > 0).collect();
+    let a = analyse_probes(&no_control, &compliance(), P, &PlasticOptions::default()).unwrap();
+    assert_eq!(a.control_probes, 0);
+    assert_eq!(a.control_noise, 0.0);
+    assert!(
+        a.noise_floor > 0.0 && a.noise_floor < 3e-8,
+        "{}",
+        a.noise_floor
+    );
+    assert_eq!(a.recommended_levels, [1, 12]);
+    // no probe at all above level 0: named error
+    let only_control: Vec<ProbeSample> = probes.iter().copied().filter(|p| p.level == 0).collect();
+    let err =
+        analyse_probes(&only_control, &compliance(), P, &PlasticOptions::default()).unwrap_err();
+    assert!(matches!(err, AnalysisError::Probes(_)), "{err}");
 }
