@@ -451,7 +451,8 @@ fn dem_servo() -> PathBuf {
     bin
 }
 
-/// (b) LifecycleCommands published by a Cyclone DDS node reach a real dem-servo over the
+/// (b) The bridge shows in the ROS 2 graph (`ros_discovery_info`) as `/dem/<run>/dem_bridge`,
+/// and LifecycleCommands published by a Cyclone DDS node reach a real dem-servo over the
 /// bridge: it accepts `deactivate_at_step`, answers on `events` (bridged back to DDS), and
 /// stops on `shutdown`.
 #[test]
@@ -484,6 +485,30 @@ fn cyclone_lifecycle_commands_reach_a_dem_servo() {
         &run,
         "[[topic]]\nname = \"servo_lifecycle\"\ndirection = \"from_ros\"\n\
          [[topic]]\nname = \"events\"\ndirection = \"to_ros\"\n",
+    );
+    // the bridge is in the ROS 2 graph: node dem_bridge in /dem/<run>, with its reader and writer
+    let mut graph = python(
+        &ns,
+        &[
+            "graph",
+            "--namespace",
+            &format!("/dem/{run}"),
+            "--node",
+            "dem_bridge",
+            "--timeout",
+            "15",
+        ],
+    );
+    let status = graph.wait_exit(Duration::from_secs(25));
+    assert!(status.success(), "{}\n{}", graph.dump(), bridge.dump());
+    let me = graph
+        .json_lines()
+        .into_iter()
+        .find(|v| v["node"].as_str() == Some(&format!("/dem/{run}/dem_bridge")))
+        .unwrap();
+    assert!(
+        me["readers"].as_u64() >= Some(1) && me["writers"].as_u64() >= Some(1),
+        "{me}"
     );
     let mut peer = python(
         &ns,

@@ -9,6 +9,8 @@ Modes (one JSON object per line on stdout; `{"ready": ...}` once the entities ex
   lifecycle --run R --node NAME --command TRANSITION:AT_STEP:SEQ [...] --timeout S
       publishes each command and waits for the servo's answer (Event code 16/17 naming SEQ)
       on rt/dem/R/events
+  graph --namespace /dem/R --node dem_bridge --timeout S
+      reads ros_discovery_info (rmw_dds_common, as `ros2 node list` does) until that node shows
   bad --run R --variant values|short|long [--timeout S]
       publishes malformed or out-of-range LifecycleCommands on rt/dem/R/servo_lifecycle
 """
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 from cyclonedds.core import Qos, Policy
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import array, float64, uint8, uint32, uint64
+from cyclonedds.idl.types import array, float64, sequence, uint8, uint32, uint64
 import cyclonedds.idl.annotations as annotate
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
@@ -99,6 +101,31 @@ class LongLifecycleCommand(IdlStruct, typename="dem_msgs::msg::dds_::LifecycleCo
     extra: uint64
 
 
+# rmw_dds_common (Jazzy): what ROS 2 graph tools read on `ros_discovery_info`.
+@dataclass
+@annotate.final
+class Gid(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):
+    data: array[uint8, 16]
+
+
+@dataclass
+@annotate.final
+class NodeEntitiesInfo(IdlStruct, typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+    node_namespace: str
+    node_name: str
+    reader_gid_seq: sequence[Gid]
+    writer_gid_seq: sequence[Gid]
+
+
+@dataclass
+@annotate.final
+class ParticipantEntitiesInfo(
+    IdlStruct, typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"
+):
+    gid: Gid
+    node_entities_info_seq: sequence[NodeEntitiesInfo]
+
+
 TYPES = {"CellState": CellState, "Event": Event, "LifecycleCommand": LifecycleCommand}
 
 
@@ -157,6 +184,32 @@ def mode_read(args):
         time.sleep(0.002)
     emit({"done": got})
     return 0 if got >= args.count else 1
+
+
+def mode_graph(args):
+    dp = DomainParticipant(0)
+    q = Qos(
+        Policy.Reliability.Reliable(duration(seconds=1)),
+        Policy.Durability.TransientLocal,
+        Policy.History.KeepLast(1),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    )
+    topic = Topic(dp, "ros_discovery_info", ParticipantEntitiesInfo, qos=q)
+    reader = DataReader(dp, topic, qos=q)
+    emit({"ready": "graph"})
+    end = time.monotonic() + args.timeout
+    while time.monotonic() < end:
+        for s in reader.take(N=100):
+            if not isinstance(s, ParticipantEntitiesInfo):
+                continue
+            for n in s.node_entities_info_seq:
+                emit({"node": n.node_namespace + "/" + n.node_name,
+                      "readers": len(n.reader_gid_seq), "writers": len(n.writer_gid_seq)})
+                if n.node_namespace == args.namespace and n.node_name == args.node:
+                    return 0
+        time.sleep(0.01)
+    emit({"error": f"no node {args.namespace}/{args.node} on ros_discovery_info"})
+    return 1
 
 
 def mode_lifecycle(args):
@@ -244,12 +297,16 @@ def main():
     lc.add_argument("--node", required=True)
     lc.add_argument("--command", action="append", required=True)
     lc.add_argument("--timeout", type=float, default=20)
+    g = sub.add_parser("graph")
+    g.add_argument("--namespace", required=True)
+    g.add_argument("--node", required=True)
+    g.add_argument("--timeout", type=float, default=20)
     b = sub.add_parser("bad")
     b.add_argument("--run", required=True)
     b.add_argument("--variant", required=True, choices=["values", "short", "long"])
     b.add_argument("--timeout", type=float, default=20)
     args = p.parse_args()
-    return {"read": mode_read, "lifecycle": mode_lifecycle, "bad": mode_bad}[args.mode](args)
+    return {"read": mode_read, "lifecycle": mode_lifecycle, "graph": mode_graph, "bad": mode_bad}[args.mode](args)
 
 
 if __name__ == "__main__":
