@@ -64,15 +64,21 @@ struct Args {
     /// (`stress_end - stress_start`) for the elastic strain and `dsigma . xi`.
     #[arg(long)]
     nominal_dsigma: bool,
-    /// Lower bound of the noise floor, strain (default 0: the control probe alone sets it).
-    #[arg(long, default_value_t = 0.0)]
-    min_noise_floor: f64,
-    /// A probe is plastic when |deps_P| exceeds this many noise floors.
-    #[arg(long, default_value_t = 3.0)]
-    noise_factor: f64,
-    /// Relative tolerance of the linear-range (homogeneity) test.
-    #[arg(long, default_value_t = 0.1)]
-    linearity_tolerance: f64,
+    /// Lower bound of the noise floor, strain (default: the library's, 0).
+    #[arg(long)]
+    min_noise_floor: Option<f64>,
+    /// A probe is plastic when |deps_P| exceeds this many times the noise of its level
+    /// (default: the library's, 3).
+    #[arg(long)]
+    noise_factor: Option<f64>,
+    /// A level is above the noise when its largest loading |deps_P| exceeds this many times
+    /// the noise of the level (default: the library's, 10).
+    #[arg(long)]
+    level_noise_factor: Option<f64>,
+    /// Tolerance of the linear-range test: RMS residual over the mean |deps_P| of the range
+    /// (default: the library's, 0.15).
+    #[arg(long)]
+    linearity_tolerance: Option<f64>,
     /// Fit xi and E_P on these amplitude levels, `FIRST,LAST` (default: the recommended
     /// range, from the first level above the noise to the end of the linear range).
     #[arg(long, value_delimiter = ',')]
@@ -190,9 +196,20 @@ fn main() -> ExitCode {
         measured_dsigma: !args.nominal_dsigma,
         ..AnalysisOptions::default()
     };
-    opts.plastic.min_noise_floor = args.min_noise_floor;
-    opts.plastic.noise_factor = args.noise_factor;
-    opts.plastic.linearity_tolerance = args.linearity_tolerance;
+    // unset options keep the library's defaults (the orchestrator's end-of-campaign analysis
+    // uses those too, so both agree)
+    if let Some(v) = args.min_noise_floor {
+        opts.plastic.min_noise_floor = v;
+    }
+    if let Some(v) = args.noise_factor {
+        opts.plastic.noise_factor = v;
+    }
+    if let Some(v) = args.level_noise_factor {
+        opts.plastic.level_noise_factor = v;
+    }
+    if let Some(v) = args.linearity_tolerance {
+        opts.plastic.linearity_tolerance = v;
+    }
     if let Some(l) = &args.fit_levels {
         if l.len() != 2 {
             eprintln!("dem-analysis: --fit-levels takes FIRST,LAST (two levels), got {l:?}");
