@@ -145,11 +145,14 @@ fn sink<T: FixedMessage>(node: &Node<Svc>, run: &str, name: &str) -> Result<Box<
     Ok(Box::new(Pub::<T> { topic, publisher }))
 }
 
+/// The header and records of a snapshot message, if it is of the slice's type.
+type Parts<T> = fn(&AnyMessage) -> Option<(SnapshotHeader, &[T])>;
+
 struct SlicePub<T: std::fmt::Debug + Copy + ZeroCopySend + 'static> {
     topic: String,
     publisher: Publisher<Svc, [T], SnapshotHeader>,
     /// The header and records of a message of this topic's type.
-    parts: fn(&AnyMessage) -> Option<(SnapshotHeader, &[T])>,
+    parts: Parts<T>,
 }
 
 impl<T: std::fmt::Debug + Copy + ZeroCopySend + 'static> Sink for SlicePub<T> {
@@ -179,7 +182,7 @@ fn slice_sink<T: std::fmt::Debug + Copy + ZeroCopySend + 'static>(
     run: &str,
     name: &str,
     initial: usize,
-    parts: fn(&AnyMessage) -> Option<(SnapshotHeader, &[T])>,
+    parts: Parts<T>,
 ) -> Result<Box<dyn Sink>> {
     let topic = dem_msgs::topic(run, name)?;
     let factory = ports::slice_pubsub_for::<T>(node, run, name)?;
