@@ -297,7 +297,8 @@ fn an_invalid_sample_is_counted_not_recorded() -> Result<()> {
 #[test]
 fn an_unknown_topic_is_refused_with_the_known_names() {
     let mut cfg = RecorderConfig::new(&unique_run("unknown"));
-    cfg.topics = vec!["particles".into()];
+    // (particles and contacts are recorded too: slices of snapshots)
+    cfg.topics = vec!["velocities".into()];
     cfg.node_name = "recorder_unknown".into();
     let writer = McapWriter::new(
         std::io::Cursor::new(Vec::new()),
@@ -309,7 +310,7 @@ fn an_unknown_topic_is_refused_with_the_known_names() {
     let e = Recorder::new(cfg, writer).err().expect("refused");
     let text = format!("{e:#}");
     assert!(
-        text.contains("particles") && text.contains("cell_state"),
+        text.contains("velocities") && text.contains("cell_state"),
         "{text}"
     );
 }
