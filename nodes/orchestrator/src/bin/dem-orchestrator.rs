@@ -137,7 +137,13 @@ fn main() -> Result<()> {
     };
     let summary = run_campaign(&resolved, &opts, stop);
     if let Some(child) = &mut live {
-        // it ends with the `end` document of run_campaign (or with this process)
+        // it ends with the `end` document of run_campaign; after an error there is none:
+        // SIGTERM makes it write what arrived
+        if summary.is_err() {
+            let _ = Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status();
+        }
         let status = wait_child(child, Duration::from_secs(600));
         eprintln!(
             "dem-orchestrator: live analysis in {}: {status}",

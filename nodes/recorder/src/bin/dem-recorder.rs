@@ -1,4 +1,4 @@
-//! `dem-recorder`: records the fixed-size topics of a run from iceoryx2 into an MCAP file with
+//! `dem-recorder`: records the topics of a run (fixed-size messages and snapshot slices) from iceoryx2 into an MCAP file with
 //! rosbag2 conventions. SIGINT/SIGTERM finish the file (summary, indexes) and exit 0. The last
 //! line of stdout is a JSON summary (messages per topic).
 
@@ -25,7 +25,8 @@ struct Args {
     out: Option<PathBuf>,
     /// Topics relative to the run, comma separated; a topic's type follows from its last
     /// segment (cell_state, servo_input, servo_command, events, node_state, job_request,
-    /// job_progress, job_result, servo_lifecycle).
+    /// job_progress, job_result, campaign_results, servo_lifecycle; particles and contacts
+    /// are snapshot slices, recorded as ParticleSnapshot / ContactSnapshot).
     #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_TOPICS.iter().map(|s| s.to_string()))]
     topics: Vec<String>,
     /// Make DIR a rosbag2 bag folder: the MCAP file goes into it (default name
