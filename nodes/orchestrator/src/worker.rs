@@ -192,7 +192,8 @@ impl Worker {
             restarts: 0,
             threads: threads.max(1),
         };
-        w.start_sim()?;
+        // the simulator starts with the first job (with that job's thread count): a simulator
+        // stopped while it creates its services would leave them half made
         if let Some(path) = w.record.clone() {
             let args = vec![
                 "--run".to_string(),
@@ -277,6 +278,10 @@ impl Worker {
     /// depend on the thread count).
     pub fn ensure_threads(&mut self, threads: usize) -> Result<()> {
         let threads = threads.max(1);
+        if self.sim.is_none() {
+            self.threads = threads;
+            return self.start_sim();
+        }
         if threads == self.threads {
             return Ok(());
         }
@@ -311,7 +316,9 @@ impl Worker {
     ) -> Result<Answer, JobError> {
         let worker = self.index;
         let other = |source: anyhow::Error| JobError::Other { worker, source };
-        self.ensure_servo(servo).map_err(other)?;
+        if self.sim.is_none() {
+            self.start_sim().map_err(other)?;
+        }
         let id = self.next_id;
         self.next_id += 1;
         let request = job.request(id).map_err(other)?;
@@ -322,6 +329,9 @@ impl Worker {
             self.check_sim()?;
             let servers = self.client_servers();
             if servers > 0 {
+                // the simulator has made its lock-step services before its job server: the
+                // servo starts only now, so the two never race to create them
+                self.ensure_servo(servo).map_err(other)?;
                 break self
                     .client
                     .send_copy(request)
