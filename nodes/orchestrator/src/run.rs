@@ -560,7 +560,12 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
     }
     journal.save(&layout.journal())?;
     progress.finish();
-    let complete = !interrupted && ready_jobs(r, &layout, &journal, &servo, &prep_servo).is_empty();
+    // complete: nothing left to run, and the specimen and its loading exist (a failed
+    // preparation or biaxial test leaves nothing to run, but the campaign is not complete)
+    let complete = !interrupted
+        && ready_jobs(r, &layout, &journal, &servo, &prep_servo).is_empty()
+        && journal.status("prepare") == Some(Status::Done)
+        && journal.status("biaxial") == Some(Status::Done);
     let summary = RunSummary {
         complete,
         interrupted,
