@@ -216,6 +216,10 @@ impl Worker {
         let args = vec![
             "--serve".to_string(),
             "--exit-with-parent".into(),
+            // a simulator waiting for a servo that never comes (its supervisor died with it)
+            // gives up after 5 s; a servo the worker restarts attaches within a second
+            "--max-pause-s".into(),
+            "5".into(),
             "--run".into(),
             self.run.clone(),
             "--node-name".into(),
