@@ -164,13 +164,99 @@ impl EquilibriumCriteria {
         }
     }
 
-    /// Checks every tolerance is finite and > 0.
+    /// Checks every tolerance is finite and not below what double precision can resolve:
+    /// `force`, `torque`, `stress` >= [`MIN_FORCE_TOLERANCE`] (`1e-12`), `kinetic` >=
+    /// [`MIN_KINETIC_TOLERANCE`] (`1e-24`). The error names the field and the allowed range.
     pub fn validate(&self) -> crate::error::SimResult<()> {
-        crate::error::require_positive("equilibrium.force", self.force)?;
-        crate::error::require_positive("equilibrium.torque", self.torque)?;
-        crate::error::require_positive("equilibrium.stress", self.stress)?;
-        crate::error::require_positive("equilibrium.kinetic", self.kinetic)?;
+        for (field, value, floor, why) in [
+            (
+                "equilibrium.force",
+                self.force,
+                MIN_FORCE_TOLERANCE,
+                "P d: a contact force K_N h is known to kappa eps P d",
+            ),
+            (
+                "equilibrium.torque",
+                self.torque,
+                MIN_FORCE_TOLERANCE,
+                "P d^2: torques are radii times contact forces",
+            ),
+            (
+                "equilibrium.stress",
+                self.stress,
+                MIN_FORCE_TOLERANCE,
+                "P: the stress sums contact forces times branch vectors",
+            ),
+            (
+                "equilibrium.kinetic",
+                self.kinetic,
+                MIN_KINETIC_TOLERANCE,
+                "of the elastic energy: the square of the force floor",
+            ),
+        ] {
+            if !(value.is_finite() && value >= floor) {
+                return Err(crate::error::SimError::invalid(
+                    field,
+                    value,
+                    format!(
+                        "finite and >= {floor:e} ({why}; tighter is below double-precision round-off and never met)"
+                    ),
+                ));
+            }
+        }
         Ok(())
+    }
+}
+
+/// Smallest force, torque and stress tolerance of [`EquilibriumCriteria`] (units `P d`,
+/// `P d^2`, `P`): `1e-12`.
+///
+/// Why this floor. Every one of the three measures is a sum of contact forces scaled by the
+/// force scale `P d` of one contact (the stress error and the torque are such sums times
+/// branch vectors or radii, scaled by `P` and `P d^2`). A contact force is `K_N h`, with the
+/// overlap `h = R_i + R_j - |l|` a difference of lengths of order `d` known to a relative
+/// `eps = 2.2e-16` at best, so each force carries an absolute error of at least
+/// `K_N eps d = kappa eps P d`: `2e-13 P d` at the paper's softest level `kappa = 1e3`,
+/// `2e-12` at `kappa = 1e4`, growing with the cell size (branch vectors come from reduced
+/// coordinates times the cell matrix). Independently of `kappa`, summing the few contact
+/// forces of order `P d` of a disk leaves `~z eps ~ 1e-15`. `1e-12` is the order of the
+/// contact-force round-off at `kappa = 1e3 .. 1e4`; a tolerance below it cannot be told from
+/// round-off for any specimen of the study. Real packings stall higher (measured in
+/// `tests/stability_failures.rs` on a 128-disk A4 packing, `kappa = 1e4`, held for 60 000
+/// steps, medians of the second half: the largest net force stalls at `1e-10 P d`, the torque
+/// at `8e-12 P d^2`, the stress error fluctuates around `3e-12 P`).
+pub const MIN_FORCE_TOLERANCE: f64 = 1e-12;
+
+/// Smallest kinetic tolerance of [`EquilibriumCriteria`] (kinetic over elastic energy,
+/// dimensionless): `1e-24`, the square of [`MIN_FORCE_TOLERANCE`]. The kinetic energy is
+/// quadratic in the velocity fluctuations, which round-off forces `dF` drive in springs of
+/// stiffness `K_N`: their energy `~dF^2 / K_N` per contact against the elastic energy
+/// `~F^2 / K_N`, so the ratio cannot be resolved below `(dF/F)^2 = (1e-12)^2`. Measured: the
+/// rotational kinetic energy of a held 128-disk A4 packing stalls at `5e-24` of the elastic
+/// energy. The measure itself ([`EquilibriumReport::kinetic`]) stalls much higher, at
+/// `1e-10 .. 1e-8`: it includes the translation of the packing's centre of mass, which no
+/// dashpot damps ([`drift_kinetic_energy`]); kinetic tolerances below that drift are never
+/// met either.
+pub const MIN_KINETIC_TOLERANCE: f64 = 1e-24;
+
+/// Kinetic energy of the mean (centre-of-mass) motion of the disks not excluded by `exclude`,
+/// `M |v_mean|^2 / 2` with `M` their total mass (energy per thickness). It is part of
+/// [`kinetic_energy`] and of the equilibrium measure, and nothing damps it (contact forces are
+/// internal), so it sets the floor of the kinetic measure of a held packing.
+pub fn drift_kinetic_energy(p: &Particles, exclude: Option<&[bool]>) -> f64 {
+    let mut momentum = crate::cell::Vec2::zeros();
+    let mut mass = 0.0;
+    for k in 0..p.len() {
+        if exclude.is_some_and(|x| x[k]) {
+            continue;
+        }
+        momentum += p.v[k] * p.mass[k];
+        mass += p.mass[k];
+    }
+    if mass > 0.0 {
+        0.5 * momentum.norm_squared() / mass
+    } else {
+        0.0
     }
 }
 
@@ -183,7 +269,8 @@ pub struct EquilibriumReport {
     pub torque: f64,
     /// Largest stress error of a controlled component / P.
     pub stress: f64,
-    /// Kinetic energy of non-rattlers / elastic energy.
+    /// Kinetic energy of non-rattlers / elastic energy (fluctuating velocities, including the
+    /// drift of their centre of mass: see [`drift_kinetic_energy`]).
     pub kinetic: f64,
 }
 

@@ -282,7 +282,7 @@ impl Engine {
                 ),
                 value: worst.ratio,
                 limit: self.limits.max_overlap,
-                cause: "time step too large for the stiffness (lower c), a servo driving the cell too fast, or kappa too small for the pressure",
+                cause: "time step too large for the stiffness (lower `time_step.c`), a servo driving the cell too fast (raise `servo.relax_periods`, lower its rate cap), or kappa too small for the pressure",
             });
         }
         self.combine_and_kick(state, kick);
@@ -407,7 +407,7 @@ impl Engine {
                 subject: format!("disk {p}"),
                 value: f64::NAN,
                 limit: f64::MAX,
-                cause: "numerical instability: time step above the stability limit or a diverging servo",
+                cause: "numerical instability: time step above the stability limit (lower `time_step.c`) or a diverging servo (raise `servo.relax_periods`)",
             });
         }
         // 2. neighbour search
@@ -458,7 +458,7 @@ impl Engine {
                     subject: format!("the whole packing (kinetic {ke:e}, elastic {el:e})"),
                     value: ke / reference,
                     limit: self.limits.kinetic_jump,
-                    cause: "numerical instability (time step above the stability limit) or a servo gain that makes the cell oscillate",
+                    cause: "numerical instability: time step above the stability limit (lower `time_step.c`) or a servo gain that makes the cell oscillate (raise `servo.relax_periods`)",
                 });
             }
         }

@@ -36,6 +36,28 @@ pub enum SimError {
         /// What most likely caused it.
         cause: &'static str,
     },
+    /// The servo makes the cell oscillate: the stress error of a stress-controlled component
+    /// changed sign at every control boundary of a window without decaying, and the packing
+    /// stops swinging when the cell is held still (detected by [`crate::oscillation`]). The
+    /// state is the one of the control boundary of detection.
+    #[error(
+        "servo oscillation at step {step}: the stress error of component {component} changed sign at {boundaries} consecutive control boundaries without decaying (amplitude {amplitude_over_p:.3e} P); change `{knob}`: {detail}"
+    )]
+    ServoOscillation {
+        /// Step of the control boundary at which the oscillation was detected.
+        step: u64,
+        /// The component (`11`, `22` or `12`).
+        component: &'static str,
+        /// Number of consecutive boundaries of the window (the detector's `boundaries`).
+        boundaries: u32,
+        /// Magnitude of the last stress error `|target - measured|`, in units of `P`.
+        amplitude_over_p: f64,
+        /// The knob to change first: `servo.relax_periods`, `servo.modulus_over_kn` or
+        /// `servo.law`.
+        knob: String,
+        /// The gains of the law, the packing's apparent modulus and what to set.
+        detail: String,
+    },
     /// A malformed LAMMPS data file.
     #[error("{path}:{line}: {message}")]
     Lammps {

@@ -19,12 +19,14 @@ pub mod forces;
 pub mod gas;
 pub mod lammps;
 pub mod neighbors;
+pub mod oscillation;
 pub mod params;
 pub mod particles;
 pub mod probe;
 pub mod programme;
 pub mod scene;
 pub mod stability;
+pub mod stability_probe;
 pub mod stress;
 pub mod tiling;
 

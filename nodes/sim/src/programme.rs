@@ -15,6 +15,7 @@ use crate::diagnostics::{self, EquilibriumCriteria, EquilibriumReport};
 use crate::engine::{Engine, SimState};
 use crate::error::{SimError, SimResult, require_positive};
 use crate::gas::GasSpec;
+use crate::oscillation::{OscillationState, OscillationWatch};
 use crate::params::{ContactLaw, DampingModel, TimeStep};
 use crate::stress::stress_components;
 
@@ -195,6 +196,14 @@ pub struct Lab {
     pub scale: Scale,
     /// Servo commands issued so far.
     pub commands: u64,
+    /// Settings of the servo-oscillation detector run at every control boundary
+    /// ([`crate::oscillation`]); `oscillation.enabled = false` turns it off. Serde default:
+    /// checkpoints written before it existed load with the defaults.
+    #[serde(default)]
+    pub oscillation: OscillationWatch,
+    /// Running state of the detector (not serialised: it only reads the trajectory).
+    #[serde(skip)]
+    oscillation_state: OscillationState,
     #[serde(skip)]
     engine: Engine,
     /// Stress of the last measured state, keyed by step, time and list build (a pass over the
@@ -247,6 +256,8 @@ impl Lab {
             control_period: control_period.max(1),
             scale,
             commands: 0,
+            oscillation: OscillationWatch::default(),
+            oscillation_state: OscillationState::default(),
             engine: Engine::new(),
             stress_cache: None,
         }
@@ -314,12 +325,39 @@ impl Lab {
     /// returns the strain rate `[e11, e22, e12]` (1/time, compression positive) for the coming
     /// period — a servo law in this process or one in another process over the lock step. The
     /// arithmetic is the same either way, so both give bit-identical trajectories.
+    ///
+    /// Every stage passes through here, so this is where the servo-oscillation detector
+    /// ([`Lab::oscillation`], [`crate::oscillation`]) watches the stress error of each
+    /// stress-controlled component. When it fires, [`SimError::ServoOscillation`] (or, when
+    /// the packing goes on oscillating with the cell held still, [`SimError::BlowUp`] naming
+    /// `time_step.c`) is returned before the controller is asked: the lab stays at that
+    /// control boundary, in a consistent state. The detector only reads, so it changes no
+    /// trajectory.
     pub fn control_step_with(
         &mut self,
         controller: impl FnOnce(&Targets, &Observation) -> SimResult<[f64; 3]>,
     ) -> SimResult<[f64; 3]> {
         let obs = self.observation()?;
+        if let Some(found) = self.oscillation_state.observe(
+            &self.oscillation,
+            &self.targets,
+            &obs,
+            self.control_period,
+            self.scale.pressure,
+        )? {
+            return Err(crate::oscillation::error(
+                &found,
+                &self.oscillation,
+                &self.servo,
+                &self.sim,
+                &self.engine,
+                obs.period,
+                self.control_period,
+                self.scale.pressure,
+            ));
+        }
         let rate = controller(&self.targets, &obs)?;
+        self.oscillation_state.commanded(rate, obs.period);
         self.commands += 1;
         let l = mat_from_rows(velocity_gradient(rate));
         for _ in 0..self.control_period {
@@ -389,11 +427,18 @@ impl Lab {
                     return Ok(report);
                 }
                 if self.sim.step - start >= max_steps {
+                    // a net force of the contact-force scale that never decays is the chatter
+                    // of a time step above the packing's limit (crate::stability_probe)
+                    let hint = if report.force > 0.1 {
+                        "; a net force of the order of the contact forces that does not decay is the chatter of a time step above the packing's stability limit: lower `time_step.c` (stability_probe::measure_critical_c measures the limit)"
+                    } else {
+                        ""
+                    };
                     return Err(SimError::NotConverged {
                         stage: "equilibration".into(),
                         steps: self.sim.step - start,
                         detail: format!(
-                            "force {:.3e} (tol {:.1e}) torque {:.3e} (tol {:.1e}) stress {:.3e} (tol {:.1e}) kinetic {:.3e} (tol {:.1e})",
+                            "force {:.3e} (tol {:.1e}) torque {:.3e} (tol {:.1e}) stress {:.3e} (tol {:.1e}) kinetic {:.3e} (tol {:.1e}){hint}",
                             report.force,
                             criteria.force,
                             report.torque,

@@ -11,7 +11,12 @@
 //!   `omega_n dt < 2 (sqrt(1 + zeta_e^2) - zeta_e)` (central-difference limit with damping).
 //!
 //! The estimate is the smaller of the two. In a packing a disk has several contacts and the
-//! true limit is lower; the measured limit is charted by the speed/accuracy study.
+//! true limit is lower: [`crate::stability_probe::measure_critical_c`] measures it. Measured
+//! on 128-disk packings with the paper's law (`zeta = 0.9`, global dashpot): the largest
+//! stable `c` is 0.27-0.30 for A3/A4/A5 (0.55-0.62 of this estimate) and 0.31-0.36 for B4
+//! (0.63-0.73), so `c` between the measured limit and the estimate is accepted by
+//! [`crate::params::TimeStep::dt`] but makes disks chatter in their damped contacts (the
+//! default `c = 0.15` has a margin of about 2).
 
 use serde::{Deserialize, Serialize};
 
