@@ -33,8 +33,15 @@ pub enum AnalysisError {
         /// The rattler threshold used.
         min_contacts: usize,
     },
-    /// The network has floppy (zero-energy) modes and the options ask for an error.
-    #[error("{count} floppy mode(s) of the non-rattler network, involving particles {particles:?}")]
+    /// The network has floppy (zero-energy) modes and the options ask for an error
+    /// (`StiffnessOptions::floppy = FloppyPolicy::Error`). The message names the cause (disks
+    /// that can move without deforming a contact: the network is hypostatic there, so the
+    /// particle block `K_uu` is singular) and the knobs: `stiffness.floppy` (`condense` gives
+    /// the exact C over the rigid rest) and `stiffness.min_contacts` (a higher threshold
+    /// removes under-connected disks as rattlers).
+    #[error(
+        "{count} floppy mode(s) of the non-rattler network, involving particles {particles:?}: those disks can move without deforming any contact (too few force-carrying contacts there: the network is hypostatic, so the particle stiffness K_uu is singular); set `stiffness.floppy = \"condense\"` to condense C over the rigid rest (exact: the modes carry no energy under any strain), or raise `stiffness.min_contacts` to remove under-connected disks as rattlers"
+    )]
     FloppyModes {
         /// Number of independent zero-energy modes.
         count: usize,
