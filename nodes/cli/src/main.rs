@@ -68,6 +68,13 @@ enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// A speed-against-accuracy study (runs `dem-study` with these arguments, e.g.
+    /// `dem study launch_scripts/study_small.toml`; fields in docs/study.md).
+    Study {
+        /// Arguments of dem-study (the study file, `--workers N`, `--check`, `-v`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Record topics of a run to MCAP (runs `dem-recorder` with these arguments, e.g.
     /// `dem record --run demo --out demo.mcap --bag-dir demo_bag`).
     Record {
@@ -269,6 +276,7 @@ fn run(cli: Cli) -> Result<i32> {
         },
         Cmd::Replay { args } => delegate("dem-replay", &args).map_err(|e| anyhow!(e)),
         Cmd::Record { args } => delegate("dem-recorder", &args).map_err(|e| anyhow!(e)),
+        Cmd::Study { args } => delegate("dem-study", &args).map_err(|e| anyhow!(e)),
     }
 }
 
