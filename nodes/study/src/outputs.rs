@@ -106,7 +106,16 @@ pub fn write_outputs(study: &StudyResult, dir: &Path) -> Result<Vec<PathBuf>> {
                 &format!("{}: pi and xi against the number of disks", study.name),
             )
         } else {
-            chart::pareto_svg(sweep, study.bound, &chart::title(sweep, &study.name))
+            let mut title = chart::title(sweep, &study.name);
+            if sweep.knob == Knob::TimeStep
+                && let Some(Ok([stable, _])) = &study.critical_c
+            {
+                title.push_str(&format!(
+                    "; critical c {stable:.3} (estimate {:.3})",
+                    study.c_limit_estimate
+                ));
+            }
+            chart::pareto_svg(sweep, study.bound, &title)
         }
         .with_context(|| format!("chart of {}", sweep.knob.name()))?;
         let p = dir.join(format!("{stem}.svg"));
@@ -217,6 +226,24 @@ pub fn summary_md(study: &StudyResult) -> String {
                 f(r.errors.e_p),
                 note.trim()
             );
+        }
+        if sweep.knob == Knob::TimeStep {
+            match &study.critical_c {
+                Some(Ok([stable, unstable])) => {
+                    let _ = writeln!(
+                        s,
+                        "\nMeasured critical c on the point (bisection of short holds): stable at \
+                         {stable:.4}, unstable at {unstable:.4}; the two-disk estimate is {:.4} \
+                         (ratio {:.2}).",
+                        study.c_limit_estimate,
+                        stable / study.c_limit_estimate
+                    );
+                }
+                Some(Err(e)) => {
+                    let _ = writeln!(s, "\nCritical c not measured: {e}");
+                }
+                None => {}
+            }
         }
         if let Some(p) = sweep.order {
             let _ = writeln!(s, "\nFitted order of the error in c: {p:.2}.");

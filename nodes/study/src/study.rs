@@ -105,8 +105,7 @@ pub struct SweepResult {
     pub from: crate::spec::SweepBase,
     /// Every setting, in the order of the study file.
     pub settings: Vec<SettingResult>,
-    /// Indices of the settings on the Pareto front (cost against error; the cost is the
-    /// steps, or the wall time for `servo.control_period` and `servo.law`).
+    /// Indices of the settings on the Pareto front (steps against error).
     pub pareto: Vec<usize>,
     /// The cheapest setting whose error is within the bound.
     pub cheapest_within_bound: Option<usize>,
@@ -141,6 +140,9 @@ pub struct StudyResult {
     pub floppy_modes: usize,
     /// Estimated stability limit of `c` (two-disk modes).
     pub c_limit_estimate: f64,
+    /// The critical `c` measured on the point by bisection (largest stable, smallest unstable
+    /// factor; `dem_sim::stability_probe`), when a sweep varies the time step; or why not.
+    pub critical_c: Option<Result<[f64; 2], String>>,
     /// The sweeps.
     pub sweeps: Vec<SweepResult>,
 }
@@ -283,6 +285,22 @@ pub fn run_study(file: &StudyFile, opts: &RunOptions) -> Result<StudyResult> {
         sweeps.push(summary);
     }
     let law = point.lab.sim.law;
+    let critical_c = file
+        .sweep
+        .iter()
+        .any(|s| s.knob == Knob::TimeStep)
+        .then(|| {
+            say("critical time step");
+            let mut spec = dem_sim::stability_probe::CriticalStepSpec {
+                servo: campaign.preparation.servo.clone(),
+                max_inertia: campaign.biaxial.servo_max_inertia,
+                ..Default::default()
+            };
+            spec.servo.control_period = campaign.preparation.servo.control_period;
+            dem_sim::stability_probe::measure_critical_c(&point.lab, &spec)
+                .map(|c| [c.c_critical, c.c_unstable])
+                .map_err(|e| e.to_string())
+        });
     Ok(StudyResult {
         name: file.name.clone(),
         campaign: campaign.name.clone(),
@@ -296,6 +314,7 @@ pub fn run_study(file: &StudyFile, opts: &RunOptions) -> Result<StudyResult> {
         floppy_modes: stiffness.floppy_modes.len(),
         c_limit_estimate: dem_sim::stability::estimate(&law, point.lab.sim.particles.min_mass())
             .c_limit,
+        critical_c,
         sweeps,
     })
 }
@@ -516,18 +535,12 @@ pub fn summarise(knob: Knob, settings: Vec<SettingResult>, bound: f64) -> SweepR
         .collect();
     // the default: the cheapest usable setting within the bound that is not next to a failed
     // setting in the sweep's order (a margin against the cliff where the method stops
-    // working). Cheapest by steps (deterministic, unlike wall time on a shared machine) where
-    // a step costs the same at every setting; by wall time for the knobs that change the cost
-    // of a step (how often the servo is consulted, the law). `material.zeta` is a property of
-    // the material, not a numerical knob: it is charted, never chosen.
-    let by_wall = matches!(knob, Knob::ControlPeriod | Knob::ServoLaw);
-    let cost = |i: usize| {
-        if by_wall {
-            settings[i].wall_seconds
-        } else {
-            settings[i].steps as f64
-        }
-    };
+    // working). Cheapest by steps: deterministic, unlike wall time on a shared machine, and in
+    // this process a step costs the same at every setting (a servo command costs far less
+    // than a step; over the lock step between processes each command adds an exchange, see
+    // BENCHMARKS.md). `material.zeta` is a property of the material, not a numerical knob, and
+    // `probes.amplitude` a property of the experiment: both are charted, never chosen.
+    let cost = |i: usize| settings[i].steps as f64;
     let pareto = pareto_front(
         &usable
             .iter()
