@@ -44,7 +44,7 @@ pub fn sweep_csv(sweep: &SweepResult) -> String {
         }
         return s;
     }
-    s.push_str("value,wall_seconds,steps,probes,converged,deps_error,deps_error_max,deps_p_error,pi_error_deg,xi_error_deg,ep_relative_error,control_noise,below_noise_floor,pareto,default,failure\n");
+    s.push_str("value,wall_seconds,steps,model_cost_steps,probes,converged,deps_error,deps_error_max,deps_p_error,pi_error_deg,xi_error_deg,ep_relative_error,control_noise,below_noise_floor,pareto,default,failure\n");
     for (i, r) in sweep.settings.iter().enumerate() {
         let failure = crate::chart::failure_label(r).unwrap_or("");
         let detail = r
@@ -53,10 +53,11 @@ pub fn sweep_csv(sweep: &SweepResult) -> String {
             .map_or(String::new(), |f| f.1.replace([',', '\n', '"'], ";"));
         let _ = writeln!(
             s,
-            "{},{:e},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{:e},{},{:.0},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.value,
             r.wall_seconds,
             r.steps,
+            r.model_cost(sweep.command_steps),
             r.probes,
             r.converged,
             opt(r.errors.deps),
@@ -200,7 +201,13 @@ pub fn summary_md(study: &StudyResult) -> String {
             s.push('\n');
             continue;
         }
-        s.push_str("| value | wall s | steps | deps err | deps_P err | pi err deg | xi err deg | E_P err | note |\n|---|---|---|---|---|---|---|---|---|\n");
+        let _ = writeln!(
+            s,
+            "Cost model of the defaults: steps + {:.2} steps per servo command (the lock-step \
+             exchange).\n",
+            sweep.command_steps
+        );
+        s.push_str("| value | wall s | steps | model cost | deps err | deps_P err | pi err deg | xi err deg | E_P err | note |\n|---|---|---|---|---|---|---|---|---|---|\n");
         for (i, r) in sweep.settings.iter().enumerate() {
             let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2e}"));
             let mut note = crate::chart::failure_label(r).unwrap_or("").to_string();
@@ -215,10 +222,11 @@ pub fn summary_md(study: &StudyResult) -> String {
             }
             let _ = writeln!(
                 s,
-                "| {} | {:.2} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {:.2} | {} | {:.0} | {} | {} | {} | {} | {} | {} |",
                 r.value,
                 r.wall_seconds,
                 r.steps,
+                r.model_cost(sweep.command_steps),
                 f(r.errors.deps),
                 f(r.errors.deps_p),
                 f(r.errors.pi_deg),

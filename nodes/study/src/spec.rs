@@ -225,6 +225,35 @@ impl Default for Reference {
     }
 }
 
+/// The modelled cost of a probe set in a campaign, in steps: the steps plus, per servo
+/// command, the lock-step exchange with the servo process expressed in steps of the specimen.
+/// Defaults: the blocking round trip and the engine's cost per particle-step measured in
+/// BENCHMARKS.md.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CostModel {
+    /// Lock-step round trip per servo command, microseconds, >= 0 (0: servo in process).
+    pub round_trip_us: f64,
+    /// Engine time per particle-step, nanoseconds, > 0.
+    pub particle_step_ns: f64,
+}
+
+impl Default for CostModel {
+    fn default() -> Self {
+        CostModel {
+            round_trip_us: 50.0,
+            particle_step_ns: 35.0,
+        }
+    }
+}
+
+impl CostModel {
+    /// The cost of one servo command in steps of a specimen of `particles` disks.
+    pub fn command_steps(&self, particles: usize) -> f64 {
+        self.round_trip_us * 1e3 / (self.particle_step_ns * particles.max(1) as f64)
+    }
+}
+
 /// The study file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -250,6 +279,9 @@ pub struct StudyFile {
     /// setting past a method's limit then costs one probe, not a probe set.
     #[serde(default = "default_true")]
     pub stop_on_failure: bool,
+    /// The cost model the defaults are chosen with.
+    #[serde(default)]
+    pub cost: CostModel,
     /// The probes.
     #[serde(default)]
     pub probes: StudyProbes,
@@ -306,6 +338,20 @@ impl StudyFile {
             && !(1..=64).contains(&w)
         {
             return Err(bad("workers", w, "1..=64"));
+        }
+        if !(self.cost.round_trip_us.is_finite() && self.cost.round_trip_us >= 0.0) {
+            return Err(bad(
+                "cost.round_trip_us",
+                self.cost.round_trip_us,
+                ">= 0 microseconds",
+            ));
+        }
+        if !(self.cost.particle_step_ns.is_finite() && self.cost.particle_step_ns > 0.0) {
+            return Err(bad(
+                "cost.particle_step_ns",
+                self.cost.particle_step_ns,
+                "> 0 nanoseconds",
+            ));
         }
         let p = &self.probes;
         if !(1..=64).contains(&p.directions) {

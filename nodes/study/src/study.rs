@@ -75,6 +75,19 @@ impl SettingResult {
         self.errors.deps
     }
 
+    /// Servo commands of the probe set (one per control period of each probe).
+    pub fn commands(&self) -> u64 {
+        let period = self.settings.servo.control_period.max(1);
+        self.runs.iter().map(|r| r.steps.div_ceil(period)).sum()
+    }
+
+    /// The modelled cost of the probe set in a campaign, in steps: its steps plus
+    /// `command_steps` per servo command (the lock-step exchange with the servo process,
+    /// expressed in steps of the specimen: [`crate::spec::CostModel::command_steps`]).
+    pub fn model_cost(&self, command_steps: f64) -> f64 {
+        self.steps as f64 + command_steps * self.commands() as f64
+    }
+
     /// Whether the setting produced a usable result (no failure, every probe converged).
     pub fn usable(&self) -> bool {
         self.failure.is_none() && self.converged == self.probes && self.error().is_some()
@@ -105,7 +118,7 @@ pub struct SweepResult {
     pub from: crate::spec::SweepBase,
     /// Every setting, in the order of the study file.
     pub settings: Vec<SettingResult>,
-    /// Indices of the settings on the Pareto front (steps against error).
+    /// Indices of the settings on the Pareto front (modelled cost against error).
     pub pareto: Vec<usize>,
     /// The cheapest setting whose error is within the bound.
     pub cheapest_within_bound: Option<usize>,
@@ -113,6 +126,8 @@ pub struct SweepResult {
     pub order: Option<f64>,
     /// Finite-size results (knob `specimen.particles`).
     pub sizes: Vec<SizeResult>,
+    /// Cost of a servo command in steps, in the cost model of the defaults.
+    pub command_steps: f64,
 }
 
 /// Everything a study measured.
@@ -280,7 +295,8 @@ pub fn run_study(file: &StudyFile, opts: &RunOptions) -> Result<StudyResult> {
             let s = from.with(sweep.knob, value, &field)?;
             settings.push(run_setting(&ctx, sweep.knob, value, s)?);
         }
-        let mut summary = summarise(sweep.knob, settings, file.bound);
+        let command_steps = file.cost.command_steps(campaign.preparation.gas.particles);
+        let mut summary = summarise(sweep.knob, settings, file.bound, command_steps);
         summary.from = sweep.from;
         sweeps.push(summary);
     }
@@ -525,22 +541,27 @@ fn run_sizes(ctx: &Context_, file: &StudyFile, index: usize) -> Result<SweepResu
         cheapest_within_bound: None,
         order: None,
         sizes,
+        command_steps: 0.0,
     })
 }
 
 /// Pareto front, cheapest setting within the bound and (time step) the order of convergence.
-pub fn summarise(knob: Knob, settings: Vec<SettingResult>, bound: f64) -> SweepResult {
+pub fn summarise(
+    knob: Knob,
+    settings: Vec<SettingResult>,
+    bound: f64,
+    command_steps: f64,
+) -> SweepResult {
     let usable: Vec<usize> = (0..settings.len())
         .filter(|&i| settings[i].usable() && !settings[i].below_noise_floor)
         .collect();
     // the default: the cheapest usable setting within the bound that is not next to a failed
     // setting in the sweep's order (a margin against the cliff where the method stops
-    // working). Cheapest by steps: deterministic, unlike wall time on a shared machine, and in
-    // this process a step costs the same at every setting (a servo command costs far less
-    // than a step; over the lock step between processes each command adds an exchange, see
-    // BENCHMARKS.md). `material.zeta` is a property of the material, not a numerical knob, and
-    // `probes.amplitude` a property of the experiment: both are charted, never chosen.
-    let cost = |i: usize| settings[i].steps as f64;
+    // working). Cheapest by the modelled cost of a campaign (`SettingResult::model_cost`):
+    // deterministic, unlike wall time on a shared machine. `material.zeta` is a property of
+    // the material, not a numerical knob, and `probes.amplitude` a property of the
+    // experiment: both are charted, never chosen.
+    let cost = |i: usize| settings[i].model_cost(command_steps);
     let pareto = pareto_front(
         &usable
             .iter()
@@ -585,6 +606,7 @@ pub fn summarise(knob: Knob, settings: Vec<SettingResult>, bound: f64) -> SweepR
         cheapest_within_bound,
         order,
         sizes: Vec::new(),
+        command_steps,
     }
 }
 
