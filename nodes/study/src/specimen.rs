@@ -41,6 +41,12 @@ pub const POINT_KIND: &str = "study_point";
 
 /// The cache file of the point `ratio` of `campaign` under `cache`.
 pub fn cache_path(cache: &Path, campaign: &Resolved, ratio: f64) -> PathBuf {
+    cache.join(point_key(campaign, ratio))
+}
+
+/// The name of the point's cache file: the disks, the seed and a digest of everything that
+/// defines the point (independent of where the cache is, so a cache can be moved).
+pub fn point_key(campaign: &Resolved, ratio: f64) -> String {
     let key = PointKey {
         preparation: &campaign.preparation,
         biaxial: &campaign.biaxial,
@@ -50,12 +56,12 @@ pub fn cache_path(cache: &Path, campaign: &Resolved, ratio: f64) -> PathBuf {
         check_every: campaign.hold_check_every,
     };
     let d = digest(&key);
-    cache.join(format!(
+    format!(
         "point_n{}_s{}_{}.ckpt",
         campaign.preparation.gas.particles,
         campaign.preparation.gas.seed,
         &d[..16]
-    ))
+    )
 }
 
 /// The investigation point at `ratio`: read from `cache` if made before with the same

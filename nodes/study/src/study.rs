@@ -232,7 +232,7 @@ pub fn run_study(file: &StudyFile, opts: &RunOptions) -> Result<StudyResult> {
             &digest(&(
                 &reference_settings,
                 &keys,
-                specimen::cache_path(&layout.cache(), &campaign, ratio)
+                specimen::point_key(&campaign, ratio)
             ))[..16]
         )),
         || {
@@ -373,7 +373,7 @@ fn run_setting(
         value,
         &settings,
         ctx.keys,
-        specimen::cache_path(&ctx.layout.cache(), ctx.campaign, ctx.point.ratio),
+        specimen::point_key(ctx.campaign, ctx.point.ratio),
     ));
     let path = ctx
         .layout
@@ -486,7 +486,7 @@ fn run_sizes(ctx: &Context_, file: &StudyFile, index: usize) -> Result<SweepResu
                     seed,
                     ctx.keys,
                     ctx.baseline,
-                    specimen::cache_path(&ctx.layout.cache(), &c, ctx.point.ratio)
+                    specimen::point_key(&c, ctx.point.ratio)
                 ))[..16]
             ));
             (ctx.opts.on_event)(Event::Setting(
