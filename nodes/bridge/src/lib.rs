@@ -7,12 +7,16 @@
 //! local ones before they reach shared memory. The ROS 2 node is `dem_bridge` in namespace
 //! `/dem/<run>`. [`dem_msgs::package`] writes the matching ROS 2 interface package.
 //!
+//! [`remote`] carries the orchestrator's job protocol to sim workers on other hosts
+//! (`dem-bridge worker`, `dem-bridge link`).
+//!
 //! Nothing else depends on this crate: a build or a launch without it runs unchanged.
 
 pub mod bridge;
 pub mod config;
 pub mod decode;
 pub mod kinds;
+pub mod remote;
 
 pub use bridge::{Bridge, CODE_BRIDGE_REJECTED, Stats};
 pub use config::Config;

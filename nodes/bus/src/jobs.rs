@@ -400,3 +400,100 @@ pub fn service(node: &iceoryx2::prelude::Node<crate::ports::Svc>, run: &str) -> 
         .open_or_create()
         .with_context(|| format!("opening job service {name}"))
 }
+
+/// Whether a path of a job is read or written by the job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PathRole {
+    /// The job reads the file (a checkpoint to load).
+    Input,
+    /// The job writes the file (a checkpoint, a result, a curve, a network).
+    Output,
+}
+
+impl Job {
+    /// Every file path of the job with its role, in a fixed order (the order of the fields).
+    /// A transport that carries jobs to another file system rewrites them through this.
+    pub fn paths_mut(&mut self) -> Vec<(PathRole, &mut PathBuf)> {
+        use PathRole::{Input, Output};
+        match self {
+            Job::LoadCheckpoint { path } => vec![(Input, path)],
+            Job::WriteCheckpoint { path } => vec![(Output, path)],
+            Job::SetFriction { .. }
+            | Job::RunStage { .. }
+            | Job::PublishSnapshot
+            | Job::Shutdown => Vec::new(),
+            Job::Prepare { checkpoint, .. } => vec![(Output, checkpoint)],
+            Job::Biaxial {
+                forks,
+                curve,
+                checkpoint,
+                ..
+            } => {
+                let mut v: Vec<(PathRole, &mut PathBuf)> =
+                    forks.iter_mut().map(|p| (Output, p)).collect();
+                v.push((Output, curve));
+                v.push((Output, checkpoint));
+                v
+            }
+            Job::HoldPoint {
+                result,
+                checkpoint,
+                network,
+                ..
+            } => vec![(Output, result), (Output, checkpoint), (Output, network)],
+            Job::Probe { result, .. } => vec![(Output, result)],
+        }
+    }
+
+    /// The paths of the job with their roles (see [`Job::paths_mut`]).
+    pub fn paths(&self) -> Vec<(PathRole, PathBuf)> {
+        self.clone()
+            .paths_mut()
+            .into_iter()
+            .map(|(r, p)| (r, p.clone()))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod path_tests {
+    use super::*;
+
+    #[test]
+    fn paths_name_inputs_and_outputs_in_field_order() {
+        let mut job = Job::Biaxial {
+            spec: BiaxialSpec {
+                inertia: 1e-4,
+                servo_max_inertia: 5e-4,
+                max_axial_strain: 0.02,
+                stop_stress_ratio: None,
+                record_every: 100,
+            },
+            fork_ratios: vec![1.2, 1.4],
+            forks: vec!["f0".into(), "f1".into()],
+            curve: "c".into(),
+            checkpoint: "e".into(),
+        };
+        let names: Vec<_> = job
+            .paths()
+            .into_iter()
+            .map(|(r, p)| (r, p.display().to_string()))
+            .collect();
+        assert_eq!(
+            names,
+            [
+                (PathRole::Output, "f0".to_string()),
+                (PathRole::Output, "f1".into()),
+                (PathRole::Output, "c".into()),
+                (PathRole::Output, "e".into())
+            ]
+        );
+        for (_, p) in job.paths_mut() {
+            *p = PathBuf::from("/x").join(&*p);
+        }
+        assert_eq!(job.paths()[3].1, PathBuf::from("/x/e"));
+        let load = Job::LoadCheckpoint { path: "a".into() };
+        assert_eq!(load.paths(), [(PathRole::Input, PathBuf::from("a"))]);
+        assert!(Job::Shutdown.paths().is_empty());
+    }
+}

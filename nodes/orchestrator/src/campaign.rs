@@ -203,6 +203,8 @@ pub struct RunSection {
     pub oversubscribe: bool,
     /// Record each worker's topics to MCAP (`mcap/`).
     pub record: bool,
+    /// Remote workers reached over DDS (`[[run.remote]]`), besides the `workers` local ones.
+    pub remote: Vec<RemoteSection>,
 }
 
 impl Default for RunSection {
@@ -211,8 +213,51 @@ impl Default for RunSection {
             workers: 2,
             oversubscribe: false,
             record: true,
+            remote: Vec::new(),
         }
     }
+}
+
+/// One remote worker (`[[run.remote]]`): a `dem-bridge worker --name NAME` on another host
+/// (beside its own `dem-sim --serve` and `dem-servo`), reached over DDS through a local
+/// `dem-bridge link`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RemoteSection {
+    /// The worker's name, a ROS 2 name token (`[a-z][a-z0-9_]*`): its DDS services are
+    /// `rq/dem/<name>/jobsRequest` etc. Unique in the campaign.
+    pub name: String,
+    /// DDS domain id, 0..=232 (default: `ROS_DOMAIN_ID`, else 0).
+    #[serde(default)]
+    pub domain_id: Option<u16>,
+    /// Seconds without a heartbeat after which the worker is declared lost, [0.5, 600]
+    /// (default 3): its job is re-queued.
+    #[serde(default = "default_deadline")]
+    pub deadline_s: f64,
+    /// Seconds to wait for the worker to answer when its link starts, [1, 3600] (default 30).
+    #[serde(default = "default_connect")]
+    pub connect_s: f64,
+}
+
+fn default_deadline() -> f64 {
+    3.0
+}
+
+fn default_connect() -> f64 {
+    30.0
+}
+
+/// A remote worker of a resolved campaign.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RemoteWorker {
+    /// Its name.
+    pub name: String,
+    /// DDS domain id.
+    pub domain_id: u16,
+    /// Heartbeat deadline, seconds.
+    pub deadline_s: f64,
+    /// Wait for the worker at the start of its link, seconds.
+    pub connect_s: f64,
 }
 
 /// The campaign file.
@@ -321,8 +366,12 @@ pub struct Resolved {
     pub large_levels: Vec<u32>,
     /// Ramp rate, P per t0.
     pub ramp_rate: f64,
-    /// Workers.
+    /// Local workers.
     pub workers: usize,
+    /// Remote workers (over DDS); they come after the local ones in the pool. Left out of the
+    /// serialised form when empty, so a campaign without them keeps its identity digest.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub remote: Vec<RemoteWorker>,
     /// Record MCAP logs.
     pub record: bool,
     /// Warnings (e.g. more workers than cores).
@@ -582,8 +631,18 @@ impl CampaignFile {
             ));
         }
         let run = &self.run;
-        if !(1..=64).contains(&run.workers) {
-            return Err(bad("run.workers", run.workers, "1..=64"));
+        let remote = resolve_remote(&run.remote)?;
+        let least = if remote.is_empty() { 1 } else { 0 };
+        if !(least..=64).contains(&run.workers) {
+            return Err(bad(
+                "run.workers",
+                run.workers,
+                if remote.is_empty() {
+                    "1..=64"
+                } else {
+                    "0..=64 (with remote workers)"
+                },
+            ));
         }
         let mut warnings = Vec::new();
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -649,10 +708,54 @@ impl CampaignFile {
             large_levels: large,
             ramp_rate,
             workers: run.workers,
+            remote,
             record: run.record,
             warnings,
         })
     }
+}
+
+/// Checks the `[[run.remote]]` entries; errors name the field (`run.remote[1].name`).
+fn resolve_remote(entries: &[RemoteSection]) -> Result<Vec<RemoteWorker>> {
+    let env_domain = std::env::var("ROS_DOMAIN_ID")
+        .ok()
+        .and_then(|v| v.trim().parse::<u16>().ok())
+        .unwrap_or(0);
+    let mut out: Vec<RemoteWorker> = Vec::new();
+    for (k, e) in entries.iter().enumerate() {
+        let field = |f: &str| format!("run.remote[{k}].{f}");
+        if !is_token(&e.name) {
+            return Err(bad(
+                &field("name"),
+                format!("{:?}", e.name),
+                "a ROS 2 name token: [a-z][a-z0-9_]*, no `__`, no trailing `_`",
+            ));
+        }
+        if out.iter().any(|o| o.name == e.name) {
+            return Err(bad(
+                &field("name"),
+                format!("{:?}", e.name),
+                "a name not used by another remote worker",
+            ));
+        }
+        let domain_id = e.domain_id.unwrap_or(env_domain);
+        if domain_id > 232 {
+            return Err(bad(
+                &field("domain_id"),
+                domain_id,
+                "0..=232 (DDS domain ids)",
+            ));
+        }
+        let deadline_s = within(&field("deadline_s"), e.deadline_s, 0.5, 600.0, "seconds")?;
+        let connect_s = within(&field("connect_s"), e.connect_s, 1.0, 3600.0, "seconds")?;
+        out.push(RemoteWorker {
+            name: e.name.clone(),
+            domain_id,
+            deadline_s,
+            connect_s,
+        });
+    }
+    Ok(out)
 }
 
 impl Resolved {

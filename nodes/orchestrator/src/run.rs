@@ -18,7 +18,7 @@ use serde::Serialize;
 use crate::campaign::{ProbeKey, Resolved};
 use crate::journal::{Journal, Status};
 use crate::outputs;
-use crate::worker::{Answer, JobError, ServoArgs, Worker};
+use crate::worker::{Answer, JobError, ServoArgs, Transport, Worker};
 
 /// Settings of a campaign run that are not part of the campaign.
 #[derive(Debug, Clone)]
@@ -157,6 +157,7 @@ pub fn servo_args(r: &Resolved, compression: bool) -> Result<ServoArgs> {
 pub fn identity_digest(r: &Resolved) -> String {
     let mut id = r.clone();
     id.workers = 0;
+    id.remote.clear();
     id.record = false;
     id.warnings.clear();
     id.output = PathBuf::new();
@@ -308,10 +309,56 @@ enum ToWorker {
     Stop,
 }
 
-struct FromWorker {
-    worker: usize,
-    id: String,
-    result: Result<Vec<Answer>, JobError>,
+enum FromWorker {
+    /// A job ended.
+    Done {
+        worker: usize,
+        id: String,
+        result: Result<Vec<Answer>, JobError>,
+        /// Whether the worker takes the next job now (a remote worker that died is out of the
+        /// pool until it answers again: [`FromWorker::Ready`]).
+        available: bool,
+    },
+    /// A remote worker answers (at the start, or again after it was lost).
+    Ready { worker: usize },
+}
+
+/// How often a lost remote worker's link is started again to look for it.
+const REMOTE_RETRY: Duration = Duration::from_secs(2);
+
+/// Waits until a remote worker answers (its link serves), retrying until `stop`, a
+/// [`ToWorker::Stop`] or the end of the channel; `false` if it should end.
+fn wait_remote(
+    worker: &mut Worker,
+    servo: &ServoArgs,
+    rx: &mpsc::Receiver<ToWorker>,
+    stop: &AtomicBool,
+) -> bool {
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return false;
+        }
+        match worker.connect(servo, Duration::from_secs(3600)) {
+            Ok(true) => return true,
+            Ok(false) => {}
+            Err(e) => eprintln!(
+                "dem-orchestrator: remote worker {} not reachable: {e:#}",
+                worker.index
+            ),
+        }
+        let t0 = Instant::now();
+        while t0.elapsed() < REMOTE_RETRY {
+            match rx.try_recv() {
+                Ok(ToWorker::Stop) | Err(mpsc::TryRecvError::Disconnected) => return false,
+                // nothing is dispatched to a worker that is not ready
+                Ok(ToWorker::Run(_)) | Err(mpsc::TryRecvError::Empty) => {}
+            }
+            if stop.load(Ordering::Relaxed) {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
 }
 
 fn worker_thread(
@@ -321,6 +368,7 @@ fn worker_thread(
     pid_file: PathBuf,
     stop: Arc<AtomicBool>,
     threads: [usize; 2],
+    remote_servo: ServoArgs,
 ) {
     let write_pid = |w: &Worker| {
         if let Some(pid) = w.sim_pid() {
@@ -328,6 +376,21 @@ fn worker_thread(
         }
     };
     write_pid(&worker);
+    if worker.is_remote() {
+        if !wait_remote(&mut worker, &remote_servo, &rx, &stop) {
+            worker.abandon();
+            return;
+        }
+        write_pid(&worker);
+        if tx
+            .send(FromWorker::Ready {
+                worker: worker.index,
+            })
+            .is_err()
+        {
+            return;
+        }
+    }
     while let Ok(msg) = rx.recv() {
         let job = match msg {
             ToWorker::Run(job) => job,
@@ -356,7 +419,8 @@ fn worker_thread(
             worker.abandon();
             return;
         }
-        if let Err(JobError::WorkerDied { .. }) = &result {
+        let died = matches!(&result, Err(JobError::WorkerDied { .. }));
+        if died {
             if let Err(e) = worker.restart() {
                 eprintln!(
                     "dem-orchestrator: restarting worker {}: {e:#}",
@@ -365,13 +429,31 @@ fn worker_thread(
             }
             write_pid(&worker);
         }
-        let msg = FromWorker {
+        let remote_died = died && worker.is_remote();
+        let msg = FromWorker::Done {
             worker: worker.index,
             id: job.id.clone(),
             result: result.map(|_| answers),
+            available: !remote_died,
         };
         if tx.send(msg).is_err() {
             break;
+        }
+        if remote_died {
+            // out of the pool until it answers again; its job is already re-queued
+            if !wait_remote(&mut worker, &job.servo, &rx, &stop) {
+                worker.abandon();
+                return;
+            }
+            write_pid(&worker);
+            if tx
+                .send(FromWorker::Ready {
+                    worker: worker.index,
+                })
+                .is_err()
+            {
+                break;
+            }
         }
     }
     worker.shutdown();
@@ -396,7 +478,10 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
     journal.save(&layout.journal())?;
     // each worker's engine gets an equal share of the cores (rayon threads)
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let engine_threads = opts.engine_threads.unwrap_or(cores / r.workers).max(1);
+    let engine_threads = opts
+        .engine_threads
+        .unwrap_or(cores / r.workers.max(1))
+        .max(1);
     for w in &r.warnings {
         eprintln!("dem-orchestrator: warning: {w}");
     }
@@ -416,8 +501,17 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
     let (res_tx, res_rx) = mpsc::channel::<FromWorker>();
     let mut senders = Vec::new();
     let mut threads = Vec::new();
-    for k in 0..r.workers {
-        let record = r.record.then(|| layout.mcap(&format!("{}_w{k}", r.name)));
+    let remote_servo = servo.clone();
+    let total = r.workers + r.remote.len();
+    for k in 0..total {
+        let transport = match k.checked_sub(r.workers).and_then(|i| r.remote.get(i)) {
+            Some(remote) => Transport::Dds(remote.clone()),
+            None => Transport::SharedMemory,
+        };
+        let local = transport == Transport::SharedMemory;
+        // a remote worker's topics are on its own host
+        let record = (r.record && local).then(|| layout.mcap(&format!("{}_w{k}", r.name)));
+        let remote_servo = remote_servo.clone();
         let (tx, rx) = mpsc::channel();
         let res = res_tx.clone();
         let pid_file = layout.logs().join(format!("{}_w{k}.sim.pid", r.name));
@@ -427,7 +521,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
         senders.push(tx);
         // iceoryx2 ports stay in the thread that made them
         threads.push(std::thread::spawn(move || {
-            match Worker::start(&name, k, &bin_dir, &logs, record, engine_threads) {
+            match Worker::start_with(&name, k, &bin_dir, &logs, record, engine_threads, transport) {
                 Ok(worker) => {
                     let _ = up_tx.send(Ok(()));
                     worker_thread(
@@ -437,6 +531,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
                         pid_file,
                         stop_worker,
                         [cores, engine_threads],
+                        remote_servo,
                     );
                 }
                 Err(e) => {
@@ -452,7 +547,9 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
     drop(res_tx);
 
     let progress = Progress::new(r, opts.progress, &journal)?;
+    // remote workers join the pool when they answer
     let mut idle: Vec<usize> = (0..r.workers).rev().collect();
+    let mut unavailable = r.remote.len();
     let mut in_flight: Vec<String> = Vec::new();
     let mut finished = 0usize;
     let mut restarts = 0usize;
@@ -466,7 +563,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
             .into_iter()
             .filter(|j| !in_flight.contains(&j.id))
             .collect();
-        let mut ready = ready.into_iter();
+        let mut ready = ready.into_iter().peekable();
         while let Some(&w) = idle.last() {
             let Some(job) = ready.next() else { break };
             idle.pop();
@@ -478,7 +575,9 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
                 .context("dispatching a job")?;
         }
         journal.save(&layout.journal())?;
-        if in_flight.is_empty() {
+        // done when nothing runs and nothing is left, or nothing is left that a worker could
+        // still take (remote workers not yet answering may join)
+        if in_flight.is_empty() && (ready.peek().is_none() || unavailable == 0) {
             break;
         }
         let msg = match res_rx.recv_timeout(Duration::from_millis(200)) {
@@ -486,9 +585,30 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
             Err(mpsc::RecvTimeoutError::Timeout) => continue,
             Err(mpsc::RecvTimeoutError::Disconnected) => bail!("every worker thread ended"),
         };
-        idle.push(msg.worker);
-        in_flight.retain(|id| *id != msg.id);
-        match msg.result {
+        let (msg_worker, msg_id, msg_result, available) = match msg {
+            FromWorker::Ready { worker } => {
+                progress.note(&format!("worker {worker} (remote) answers: in the pool"));
+                unavailable = unavailable.saturating_sub(1);
+                idle.push(worker);
+                continue;
+            }
+            FromWorker::Done {
+                worker,
+                id,
+                result,
+                available,
+            } => (worker, id, result, available),
+        };
+        if available {
+            idle.push(msg_worker);
+        } else {
+            unavailable += 1;
+            progress.note(&format!(
+                "worker {msg_worker} (remote) lost: out of the pool until it answers again"
+            ));
+        }
+        in_flight.retain(|id| *id != msg_id);
+        match msg_result {
             Ok(answers) => {
                 let last = answers.last();
                 let status = match last.map(|a| a.status) {
@@ -500,23 +620,23 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
                 } else {
                     "not_converged"
                 };
-                journal.finish(&msg.id, status, outcome, last.map(|a| a.detail.clone()));
+                journal.finish(&msg_id, status, outcome, last.map(|a| a.detail.clone()));
                 finished += 1;
-                if msg.id == "biaxial" {
+                if msg_id == "biaxial" {
                     outputs::write_loading_curve(&layout).context("writing the loading curve")?;
                 }
-                progress.finished(&msg.id, status, &journal);
+                progress.finished(&msg_id, status, &journal);
             }
             Err(JobError::WorkerDied { worker, status }) => {
                 restarts += 1;
-                let deaths = journal.deaths(&msg.id) + 1;
+                let deaths = journal.deaths(&msg_id) + 1;
                 let text = format!("worker died: worker {worker} ({status})");
-                progress.note(&format!("{}: {text}; re-queued", msg.id));
+                progress.note(&format!("{}: {text}; re-queued", msg_id));
                 if deaths > opts.max_deaths {
-                    journal.finish(&msg.id, Status::Failed, &text, None);
+                    journal.finish(&msg_id, Status::Failed, &text, None);
                 } else {
                     // stays `running` with a finished attempt: dispatched again
-                    journal.finish(&msg.id, Status::Running, &text, None);
+                    journal.finish(&msg_id, Status::Running, &text, None);
                 }
             }
             Err(JobError::Interrupted { .. }) => {
@@ -525,14 +645,14 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
             Err(e) if stop.load(Ordering::Relaxed) => {
                 // a job that a signal broke (Ctrl-C reaches the workers too) runs again on
                 // resume: it is not a failure of the job
-                progress.note(&format!("{}: stopped by the signal ({e})", msg.id));
-                journal.finish(&msg.id, Status::Running, "interrupted by a signal", None);
+                progress.note(&format!("{}: stopped by the signal ({e})", msg_id));
+                journal.finish(&msg_id, Status::Running, "interrupted by a signal", None);
             }
             Err(e) => {
                 let text = format!("failed: {e}");
-                progress.note(&format!("{}: {text}", msg.id));
+                progress.note(&format!("{}: {text}", msg_id));
                 journal.finish(
-                    &msg.id,
+                    &msg_id,
                     Status::Failed,
                     &text,
                     Some(serde_json::json!({ "error": e.to_string() })),

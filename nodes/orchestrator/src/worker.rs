@@ -5,6 +5,13 @@
 //! [`JobError::WorkerDied`] (the orchestrator re-queues the job and restarts the worker); a dead
 //! servo alone is restarted in place (the simulator pauses meanwhile and continues from the
 //! echoed servo state, so the job's result does not change).
+//!
+//! What stands behind a worker's job service is its [`Transport`]: on shared memory, the
+//! simulator itself; over DDS, a `dem-bridge link` process that serves the same job service
+//! locally and carries each job (the same JSON spec) to a remote `dem-bridge worker` beside the
+//! remote simulator and servo. The job protocol and this code do not see the difference: a link
+//! that loses its remote worker (no heartbeat within the deadline) exits, which reads here as a
+//! dead simulator. Nothing of DDS is linked into the orchestrator.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -81,6 +88,21 @@ pub struct Answer {
 
 type JobClient = Client<Svc, dem_msgs::JobRequest, (), JobResult, ()>;
 
+/// How a worker's job service is reached.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Transport {
+    /// A local `dem-sim --serve` and `dem-servo` over shared memory.
+    SharedMemory,
+    /// A remote worker over DDS, through a local `dem-bridge link` (its exit is the worker's
+    /// death: a lost heartbeat, or the remote simulator died during a job).
+    Dds(crate::campaign::RemoteWorker),
+}
+
+/// Exit code of a `dem-bridge link` that could not reach its remote worker at start.
+pub const LINK_UNREACHABLE: i32 = 3;
+/// Exit code of a `dem-bridge link` whose remote worker was lost during a job.
+pub const LINK_LOST: i32 = 4;
+
 /// One worker.
 pub struct Worker {
     /// Index in the pool.
@@ -101,6 +123,7 @@ pub struct Worker {
     pub restarts: u32,
     /// Threads of the simulator's engine (`RAYON_NUM_THREADS`; results do not depend on it).
     threads: usize,
+    transport: Transport,
 }
 
 /// Starts a node (its own process group, output appended to `log`).
@@ -168,6 +191,37 @@ impl Worker {
         record: Option<PathBuf>,
         threads: usize,
     ) -> Result<Worker> {
+        Self::start_with(
+            campaign,
+            index,
+            bin_dir,
+            log_dir,
+            record,
+            threads,
+            Transport::SharedMemory,
+        )
+    }
+
+    /// [`Worker::start`] with a transport: over DDS, the worker's `dem-bridge link` starts
+    /// with the first job (or [`Worker::connect`]).
+    pub fn start_with(
+        campaign: &str,
+        index: usize,
+        bin_dir: &Path,
+        log_dir: &Path,
+        record: Option<PathBuf>,
+        threads: usize,
+        transport: Transport,
+    ) -> Result<Worker> {
+        if let Transport::Dds(_) = &transport {
+            let bridge = bin_dir.join("dem-bridge");
+            if !bridge.exists() {
+                anyhow::bail!(
+                    "remote workers need {} (cargo build --release -p dem-bridge)",
+                    bridge.display()
+                );
+            }
+        }
         let run = format!("{campaign}_w{index}");
         std::fs::create_dir_all(log_dir)
             .with_context(|| format!("creating {}", log_dir.display()))?;
@@ -191,6 +245,7 @@ impl Worker {
             next_id: 1,
             restarts: 0,
             threads: threads.max(1),
+            transport,
         };
         // the simulator starts with the first job (with that job's thread count): a simulator
         // stopped while it creates its services would leave them half made
@@ -212,7 +267,87 @@ impl Worker {
         Ok(w)
     }
 
+    /// Whether the worker is reached over DDS.
+    pub fn is_remote(&self) -> bool {
+        matches!(self.transport, Transport::Dds(_))
+    }
+
+    /// Starts the `dem-bridge link` of a remote worker with the servo `s` (which it sends with
+    /// every job).
+    fn start_link(&mut self, s: &ServoArgs) -> Result<()> {
+        let Transport::Dds(remote) = &self.transport else {
+            anyhow::bail!("worker {} is not remote", self.index);
+        };
+        let args = vec![
+            "link".to_string(),
+            "--worker".into(),
+            remote.name.clone(),
+            "--run".into(),
+            self.run.clone(),
+            "--domain".into(),
+            remote.domain_id.to_string(),
+            "--deadline-s".into(),
+            format!("{}", remote.deadline_s),
+            "--connect-s".into(),
+            format!("{}", remote.connect_s),
+            "--servo".into(),
+            serde_json::json!({
+                "law": s.law,
+                "modulus": s.modulus,
+                "relax_time": s.relax_time,
+                "max_rate": s.max_rate,
+            })
+            .to_string(),
+            "--exit-with-parent".into(),
+        ];
+        let log = self.log_dir.join(format!("{}.link.log", self.run));
+        self.sim = Some(spawn(&self.bin_dir.join("dem-bridge"), &args, &log)?);
+        self.servo_args = Some(s.clone());
+        Ok(())
+    }
+
+    /// Makes sure a remote worker's link runs with servo `s` (restarting it if its servo
+    /// differs or it exited).
+    fn ensure_link(&mut self, s: &ServoArgs) -> Result<()> {
+        let alive = match self.sim.as_mut() {
+            Some(c) => matches!(c.try_wait(), Ok(None)),
+            None => false,
+        };
+        if alive && self.servo_args.as_ref() == Some(s) {
+            return Ok(());
+        }
+        stop(&mut self.sim);
+        self.node.try_cleanup_dead_nodes();
+        self.start_link(s)
+    }
+
+    /// Starts the worker's job server if needed and waits until it answers: `Ok(true)` once it
+    /// serves, `Ok(false)` if it exited first (a remote worker that cannot be reached) or
+    /// `timeout` passed.
+    pub fn connect(&mut self, servo: &ServoArgs, timeout: Duration) -> Result<bool> {
+        if self.is_remote() {
+            self.ensure_link(servo)?;
+        } else if self.sim.is_none() {
+            self.start_sim()?;
+        }
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if self.check_sim().is_err() {
+                stop(&mut self.sim);
+                return Ok(false);
+            }
+            if self.client_servers() > 0 {
+                return Ok(true);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Ok(false)
+    }
+
     fn start_sim(&mut self) -> Result<()> {
+        if let Some(s) = self.servo_args.clone().filter(|_| self.is_remote()) {
+            return self.start_link(&s);
+        }
         let args = vec![
             "--serve".to_string(),
             "--exit-with-parent".into(),
@@ -282,6 +417,10 @@ impl Worker {
     /// depend on the thread count).
     pub fn ensure_threads(&mut self, threads: usize) -> Result<()> {
         let threads = threads.max(1);
+        if self.is_remote() {
+            // the remote worker's cores are its own: its link starts with the job's servo
+            return Ok(());
+        }
         if self.sim.is_none() {
             self.threads = threads;
             return self.start_sim();
@@ -302,6 +441,10 @@ impl Worker {
         stop(&mut self.servo);
         self.restarts += 1;
         self.node.try_cleanup_dead_nodes();
+        if self.is_remote() {
+            // the link starts again with the next job or [`Worker::connect`]
+            return Ok(());
+        }
         self.start_sim()
     }
 
@@ -320,7 +463,9 @@ impl Worker {
     ) -> Result<Answer, JobError> {
         let worker = self.index;
         let other = |source: anyhow::Error| JobError::Other { worker, source };
-        if self.sim.is_none() {
+        if self.is_remote() {
+            self.ensure_link(servo).map_err(other)?;
+        } else if self.sim.is_none() {
             self.start_sim().map_err(other)?;
         }
         let id = self.next_id;
@@ -334,14 +479,22 @@ impl Worker {
             let servers = self.client_servers();
             if servers > 0 {
                 // the simulator has made its lock-step services before its job server: the
-                // servo starts only now, so the two never race to create them
-                self.ensure_servo(servo).map_err(other)?;
+                // servo starts only now, so the two never race to create them (a remote
+                // worker's servo is remote)
+                if !self.is_remote() {
+                    self.ensure_servo(servo).map_err(other)?;
+                }
                 break self
                     .client
                     .send_copy(request)
                     .map_err(|e| other(anyhow::anyhow!("sending job {id}: {e:?}")))?;
             }
-            if started.elapsed() > Duration::from_secs(60) {
+            let wait = match &self.transport {
+                Transport::SharedMemory => Duration::from_secs(60),
+                // the link exits (a death) when the worker does not answer in time
+                Transport::Dds(r) => Duration::from_secs_f64(r.connect_s + 60.0),
+            };
+            if started.elapsed() > wait {
                 return Err(other(anyhow::anyhow!(
                     "no job server on /dem/{}/jobs after 60 s",
                     self.run

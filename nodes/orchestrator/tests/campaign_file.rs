@@ -296,3 +296,62 @@ fn launch_scripts_resolve() {
         file.resolve().unwrap_or_else(|e| panic!("{name}: {e:#}"));
     }
 }
+
+#[test]
+fn remote_workers_are_listed_and_checked() {
+    let r = resolve(
+        "[run]\nworkers = 1\n[[run.remote]]\nname = \"w2\"\ndomain_id = 7\n\
+         [[run.remote]]\nname = \"w3\"\ndeadline_s = 1.5\nconnect_s = 5\n",
+    )
+    .unwrap();
+    assert_eq!(r.workers, 1);
+    assert_eq!(r.remote.len(), 2);
+    assert_eq!(
+        (r.remote[0].name.as_str(), r.remote[0].domain_id),
+        ("w2", 7)
+    );
+    assert_eq!(r.remote[0].deadline_s, 3.0);
+    assert_eq!(r.remote[1].deadline_s, 1.5);
+    // remote workers only: no local one is needed
+    let only = resolve("[run]\nworkers = 0\n[[run.remote]]\nname = \"w2\"\n").unwrap();
+    assert_eq!((only.workers, only.remote.len()), (0, 1));
+    // a campaign without remote workers keeps its identity (resumable as before)
+    let plain = resolve("").unwrap();
+    let with = resolve("[[run.remote]]\nname = \"w2\"\n").unwrap();
+    assert_eq!(
+        dem_orchestrator::run::identity_digest(&plain),
+        dem_orchestrator::run::identity_digest(&with)
+    );
+    assert!(!serde_json::to_string(&plain).unwrap().contains("remote"));
+    for (fragment, field) in [
+        ("[[run.remote]]\nname = \"W-2\"\n", "run.remote[0].name"),
+        (
+            "[[run.remote]]\nname = \"w2\"\n[[run.remote]]\nname = \"w2\"\n",
+            "run.remote[1].name",
+        ),
+        (
+            "[[run.remote]]\nname = \"w2\"\ndomain_id = 233\n",
+            "run.remote[0].domain_id",
+        ),
+        (
+            "[[run.remote]]\nname = \"w2\"\ndeadline_s = 0.1\n",
+            "run.remote[0].deadline_s",
+        ),
+        (
+            "[[run.remote]]\nname = \"w2\"\nconnect_s = 0\n",
+            "run.remote[0].connect_s",
+        ),
+        ("[run]\nworkers = 0\n", "run.workers"),
+    ] {
+        let e = err(fragment);
+        assert!(
+            e.contains(&format!("`{field}`")) && e.contains("allowed"),
+            "`{fragment}`: {e}"
+        );
+    }
+    // unknown and missing keys of an entry are named by the TOML reader
+    let e = err("[[run.remote]]\nname = \"w2\"\nhost = \"x\"\n");
+    assert!(e.contains("unknown field `host`"), "{e}");
+    let e = err("[[run.remote]]\ndomain_id = 3\n");
+    assert!(e.contains("missing field `name`"), "{e}");
+}

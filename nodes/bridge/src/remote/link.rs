@@ -1,0 +1,432 @@
+//! `dem-bridge link --worker NAME --run RUN`: the orchestrator's end of a remote worker. It
+//! serves the iceoryx2 job service `/dem/<run>/jobs` like a local simulator and carries every
+//! job over DDS to the worker `NAME` (`dem-bridge worker`), with the servo given at start.
+//!
+//! * Start: pings `rq/dem/<name>/jobsRequest` until the worker answers and its heartbeat
+//!   arrives; after `--connect-s` it exits with [`LINK_UNREACHABLE`] (the orchestrator keeps
+//!   the worker out of the pool and tries again later). The iceoryx2 job server exists only
+//!   once the worker answers.
+//! * A job: the input files of the spec are hashed and offered on `checkpoints` by digest (the
+//!   worker fetches what its cache lacks); the spec goes unchanged; the output files listed in
+//!   the reply are fetched from `results`, verified and written atomically where the spec
+//!   names them; then the result is answered on iceoryx2.
+//! * Liveliness: no heartbeat for `--deadline-s`, or a reply saying the remote simulator died:
+//!   the link exits with [`LINK_LOST`], which the orchestrator sees as a dead simulator (the
+//!   job is re-queued). A reply whose job id is not the job in hand (a late answer to an
+//!   attempt given up) is discarded and counted.
+//! * A `shutdown` job is answered here and ends the link; the remote worker stays up for the
+//!   next campaign.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, Result, anyhow, bail};
+use dem_bus::jobs::{Job, PathRole};
+use dem_msgs::{Header, JobStatus, wire};
+use ros2_client::{Client, Server, Subscription};
+
+use super::{
+    CHECKPOINTS, ChunkReply, ChunkRequest, Dds, FileRef, INLINE_MAX, KIND_PING, RESULTS, WorkReply,
+    WorkRequest, chunk_reply, fetch, write_atomic,
+};
+pub use dem_orchestrator::worker::{LINK_LOST, LINK_UNREACHABLE};
+
+/// Settings of a link.
+#[derive(Debug, Clone)]
+pub struct LinkConfig {
+    /// The remote worker's name.
+    pub worker: String,
+    /// The iceoryx2 run id whose job service the link serves.
+    pub run: String,
+    /// DDS domain.
+    pub domain_id: u16,
+    /// No heartbeat for this long: the worker is lost.
+    pub deadline: Duration,
+    /// Longest wait for the worker at start.
+    pub connect: Duration,
+    /// The servo of every job (JSON, [`WorkRequest::servo`]).
+    pub servo: String,
+    /// Stop when the parent process exits.
+    pub exit_with_parent: bool,
+}
+
+/// Why the link ends without a signal.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkEnd {
+    /// The worker did not answer at start.
+    #[error("remote worker {0} did not answer within {1:.1} s")]
+    Unreachable(String, f64),
+    /// The worker was lost (heartbeat deadline, or its simulator died during a job).
+    #[error("remote worker {0} lost: {1}")]
+    Lost(String, String),
+}
+
+/// Heartbeats and the `checkpoints` service, kept going while the link waits.
+struct Background {
+    worker: String,
+    checkpoints: Server<ChunkRequest, ChunkReply>,
+    heartbeat: Subscription<wire::JobProgress>,
+    last_beat: Option<Instant>,
+    /// The job id the worker's last heartbeat named as running.
+    remote_running: u64,
+    deadline: Duration,
+    /// The inputs of the job in hand, by digest.
+    offered: HashMap<String, Arc<Vec<u8>>>,
+    chunks_out: u64,
+}
+
+impl Background {
+    fn tick(&mut self) -> Result<()> {
+        loop {
+            match self.heartbeat.take() {
+                Ok(Some((m, _))) => {
+                    self.last_beat = Some(Instant::now());
+                    self.remote_running = m.job_id;
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    eprintln!("dem-bridge link: reading a heartbeat: {e:?}");
+                    break;
+                }
+            }
+        }
+        while let Some((id, req)) = self
+            .checkpoints
+            .receive_request()
+            .map_err(|e| anyhow!("receiving a checkpoints request: {e:?}"))?
+        {
+            self.chunks_out += 1;
+            let r = chunk_reply(&req, &self.offered);
+            if let Err(e) = self.checkpoints.send_response(id, r) {
+                eprintln!("dem-bridge link: answering a checkpoints request: {e:?}");
+            }
+        }
+        if let Some(t) = self.last_beat
+            && t.elapsed() > self.deadline
+        {
+            return Err(LinkEnd::Lost(
+                self.worker.clone(),
+                format!(
+                    "no heartbeat for {:.1} s (deadline {:.1} s)",
+                    t.elapsed().as_secs_f64(),
+                    self.deadline.as_secs_f64()
+                ),
+            )
+            .into());
+        }
+        Ok(())
+    }
+}
+
+/// A link's DDS side.
+pub struct Link {
+    cfg: LinkConfig,
+    jobs: Client<WorkRequest, WorkReply>,
+    results: Client<ChunkRequest, ChunkReply>,
+    bg: Background,
+    /// Late replies discarded.
+    pub discarded: u64,
+    last_id: u64,
+    _dds: Dds,
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+impl Link {
+    /// Opens the DDS side (nothing is sent yet).
+    pub fn new(cfg: LinkConfig) -> Result<Link> {
+        let ns = format!("{}/{}", dem_msgs::NAMESPACE, cfg.run);
+        let mut dds = Dds::new(cfg.domain_id, &ns, "dem_link")?;
+        let jobs = dds.job_client(&cfg.worker)?;
+        let results = dds.chunk_client(&cfg.worker, RESULTS)?;
+        let checkpoints = dds.chunk_server(&cfg.worker, CHECKPOINTS)?;
+        let topic = dds.progress_topic(&cfg.worker)?;
+        let heartbeat = dds
+            .node
+            .create_subscription::<wire::JobProgress>(&topic, None)
+            .map_err(|e| anyhow!("creating the heartbeat reader: {e:?}"))?;
+        let bg = Background {
+            worker: cfg.worker.clone(),
+            checkpoints,
+            heartbeat,
+            last_beat: None,
+            remote_running: 0,
+            deadline: cfg.deadline,
+            offered: HashMap::new(),
+            chunks_out: 0,
+        };
+        Ok(Link {
+            cfg,
+            jobs,
+            results,
+            bg,
+            discarded: 0,
+            last_id: 0,
+            _dds: dds,
+        })
+    }
+
+    fn next_id(&mut self) -> u64 {
+        self.last_id = now_ns().max(self.last_id + 1);
+        self.last_id
+    }
+
+    /// Pings the worker until it answers and its heartbeat arrives; the round trip of the
+    /// answering ping.
+    pub fn connect(&mut self, stop: &AtomicBool) -> Result<Duration> {
+        let t0 = Instant::now();
+        let mut sent: Option<(u64, Instant)> = None;
+        let mut answered: Option<Duration> = None;
+        while t0.elapsed() < self.cfg.connect {
+            if stop.load(Ordering::Relaxed) {
+                bail!("stopped by a signal");
+            }
+            self.bg.tick()?;
+            if answered.is_some() && self.bg.last_beat.is_some() {
+                return answered.context("a ping was answered");
+            }
+            if answered.is_none()
+                && sent.is_none_or(|(_, t)| t.elapsed() > Duration::from_millis(300))
+            {
+                let id = self.next_id();
+                self.send(id, KIND_PING, "", Vec::new())?;
+                sent = Some((id, Instant::now()));
+            }
+            while let Some((_, r)) = self
+                .jobs
+                .receive_response()
+                .map_err(|e| anyhow!("receiving a job reply: {e:?}"))?
+            {
+                if let Some((id, t)) = sent
+                    && r.job_id == id
+                {
+                    answered = Some(t.elapsed());
+                }
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        Err(LinkEnd::Unreachable(self.cfg.worker.clone(), self.cfg.connect.as_secs_f64()).into())
+    }
+
+    fn send(&mut self, job_id: u64, kind: u32, spec: &str, inputs: Vec<FileRef>) -> Result<()> {
+        // a long spec travels as a file (every sample of a service must fit one datagram)
+        let (inline, spec_file) = if spec.len() > INLINE_MAX {
+            let bytes = spec.as_bytes().to_vec();
+            let digest = super::digest(&bytes);
+            let f = FileRef {
+                path: "<spec>".into(),
+                digest: digest.clone(),
+                len: bytes.len() as u64,
+            };
+            self.bg.offered.insert(digest, Arc::new(bytes));
+            (String::new(), vec![f])
+        } else {
+            (spec.to_string(), Vec::new())
+        };
+        self.jobs
+            .send_request(WorkRequest {
+                job_id,
+                kind,
+                spec: inline,
+                spec_file,
+                servo: self.cfg.servo.clone(),
+                inputs,
+            })
+            .map(|_| ())
+            .map_err(|e| anyhow!("sending job {job_id} to {}: {e:?}", self.cfg.worker))
+    }
+
+    /// One ping's round trip (a job that the worker answers at once).
+    pub fn ping(&mut self, timeout: Duration) -> Result<Duration> {
+        let id = self.next_id();
+        let t0 = Instant::now();
+        self.send(id, KIND_PING, "", Vec::new())?;
+        while t0.elapsed() < timeout {
+            while let Some((_, r)) = self
+                .jobs
+                .receive_response()
+                .map_err(|e| anyhow!("receiving a job reply: {e:?}"))?
+            {
+                if r.job_id == id {
+                    return Ok(t0.elapsed());
+                }
+            }
+            self.bg.tick()?;
+            std::thread::yield_now();
+        }
+        bail!("ping not answered within {:.1} s", timeout.as_secs_f64())
+    }
+
+    /// Runs one job on the worker: inputs offered by digest, the spec sent, the reply awaited
+    /// (resent while the worker's heartbeat does not name it), the outputs fetched and written
+    /// where the spec names them. Returns the status and the detail.
+    pub fn run_job(&mut self, job: &Job, stop: &AtomicBool) -> Result<(JobStatus, String)> {
+        let spec = job.to_spec()?;
+        let mut inputs = Vec::new();
+        self.bg.offered.clear();
+        for (role, path) in job.paths() {
+            if role == PathRole::Input {
+                let bytes = std::fs::read(&path)
+                    .with_context(|| format!("reading input {}", path.display()))?;
+                let digest = super::digest(&bytes);
+                inputs.push(FileRef {
+                    path: path.display().to_string(),
+                    digest: digest.clone(),
+                    len: bytes.len() as u64,
+                });
+                self.bg.offered.insert(digest, Arc::new(bytes));
+            }
+        }
+        let id = self.next_id();
+        self.send(id, job.kind().code(), &spec, inputs.clone())?;
+        let mut sent = Instant::now();
+        let reply = loop {
+            if stop.load(Ordering::Relaxed) {
+                bail!("stopped by a signal");
+            }
+            self.bg.tick()?;
+            let mut got = None;
+            while let Some((_, r)) = self
+                .jobs
+                .receive_response()
+                .map_err(|e| anyhow!("receiving a job reply: {e:?}"))?
+            {
+                if r.job_id == id {
+                    got = Some(r);
+                } else {
+                    // a late answer to an attempt given up (or to a ping)
+                    self.discarded += 1;
+                    eprintln!(
+                        "dem-bridge link: discarded a reply for job {} (the job in hand is {id})",
+                        r.job_id
+                    );
+                }
+            }
+            if let Some(r) = got {
+                break r;
+            }
+            // the worker names the job it runs in its heartbeat: a request it has not seen
+            // after a while is sent again (the worker ignores a duplicate)
+            if self.bg.remote_running != id && sent.elapsed() > Duration::from_secs(2) {
+                self.send(id, job.kind().code(), &spec, inputs.clone())?;
+                sent = Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        if reply.worker_died {
+            return Err(LinkEnd::Lost(self.cfg.worker.clone(), reply.detail).into());
+        }
+        let status = JobStatus::try_from(reply.status)
+            .map_err(|e| anyhow!("reply of job {id}: status: {e}"))?;
+        let detail = match reply.detail_file.first() {
+            None => reply.detail.clone(),
+            Some(f) => {
+                let bg = &mut self.bg;
+                let bytes = fetch(&self.results, f, Duration::from_secs(60), &mut || bg.tick())?;
+                String::from_utf8(bytes).context("the reply's detail is not UTF-8")?
+            }
+        };
+        for f in &reply.outputs {
+            let bytes = {
+                let bg = &mut self.bg;
+                fetch(
+                    &self.results,
+                    f,
+                    Duration::from_secs(60 + f.len / 100_000),
+                    &mut || bg.tick(),
+                )?
+            };
+            write_atomic(&PathBuf::from(&f.path), &bytes)?;
+        }
+        Ok((status, detail))
+    }
+}
+
+/// Runs a link until its worker is lost, a `shutdown` job, or SIGINT/SIGTERM. The error of a
+/// lost or unreachable worker is a [`LinkEnd`].
+pub fn run(cfg: LinkConfig) -> Result<()> {
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = Arc::clone(&stop);
+        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+            .context("installing the SIGINT/SIGTERM handler")?;
+    }
+    if cfg.exit_with_parent {
+        dem_bus::parent::stop_when_parent_exits(Arc::clone(&stop), "dem-bridge link");
+    }
+    let run = cfg.run.clone();
+    let mut link = Link::new(cfg)?;
+    let rtt = link.connect(&stop)?;
+    eprintln!(
+        "dem-bridge link: worker {} answers (ping {:.3} ms); serving /dem/{run}/jobs",
+        link.cfg.worker,
+        rtt.as_secs_f64() * 1e3
+    );
+    let iox = dem_bus::ports::node(&format!("dem_link_{run}"))?;
+    let server = dem_bus::jobs::service(&iox, &run)?
+        .server_builder()
+        .create()
+        .context("creating the job server")?;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            eprintln!("dem-bridge link: stopped by signal");
+            return Ok(());
+        }
+        link.bg.tick()?;
+        let active = match server.receive() {
+            Ok(Some(a)) => a,
+            Ok(None) => {
+                std::thread::sleep(Duration::from_millis(2));
+                continue;
+            }
+            Err(e) => {
+                eprintln!("dem-bridge link: receiving a job: {e}");
+                std::thread::sleep(Duration::from_millis(50));
+                continue;
+            }
+        };
+        let request = *active.payload();
+        let t0 = Instant::now();
+        let (status, detail, exit) = match Job::from_request(&request) {
+            Err(e) => (JobStatus::Rejected, e.to_string(), false),
+            Ok(Job::Shutdown) => (
+                JobStatus::Ok,
+                serde_json::json!({ "shutdown": true }).to_string(),
+                true,
+            ),
+            Ok(job) => match link.run_job(&job, &stop) {
+                Ok((s, d)) => (s, d, false),
+                // lost: exit without an answer, which the orchestrator sees as a death
+                Err(e) if e.is::<LinkEnd>() => return Err(e),
+                Err(e) if stop.load(Ordering::Relaxed) => return Err(e),
+                Err(e) => (JobStatus::Failed, format!("{e:#}"), false),
+            },
+        };
+        let result = dem_bus::jobs::result(request.job_id, Header::now(0, 0.0), status, &detail);
+        if let Err(e) = active.send_copy(result) {
+            eprintln!("dem-bridge link: answering job {}: {e}", request.job_id);
+        }
+        drop(active);
+        eprintln!(
+            "dem-bridge link: job {} ({:?}) {:?} in {:.3} s",
+            request.job_id,
+            request.kind(),
+            status,
+            t0.elapsed().as_secs_f64()
+        );
+        if exit {
+            eprintln!(
+                "dem-bridge link: shutdown; {} late replies discarded, {} chunks served",
+                link.discarded, link.bg.chunks_out
+            );
+            return Ok(());
+        }
+    }
+}
