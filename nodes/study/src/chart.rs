@@ -65,15 +65,8 @@ pub fn pareto_svg(sweep: &SweepResult, bound: f64, title: &str) -> Result<String
     let (x0, x1) = span(&xs, 0.15);
     let (y0, mut y1) = span(&ys, 0.15);
     let any_failed = good.len() < s.len();
-    let top = y1 + 0.12 * (y1 - y0).max(0.5);
-    if any_failed {
-        y1 = top + 0.08 * (y1 - y0).max(0.5);
-    }
-    let top = if any_failed {
-        top + 0.2 * (top - y0)
-    } else {
-        top
-    };
+    // room above the data for the failures: five stacked rows
+    let top = y1 + 0.45 * (y1 - y0).max(0.5);
     if any_failed {
         y1 = top + 0.05 * (top - y0);
     }
@@ -154,11 +147,17 @@ pub fn pareto_svg(sweep: &SweepResult, bound: f64, title: &str) -> Result<String
             )))
             .map_err(de)?;
         }
-        for (i, r) in s.iter().enumerate() {
-            let Some(why) = failure_label(r) else {
-                continue;
-            };
-            let p = (lx(r.wall_seconds.max(10f64.powf(x0))), top);
+        // failures along the top edge, stacked in the sweep's order so labels do not overlap
+        let step = 0.06 * (top - y0);
+        let failed = s
+            .iter()
+            .enumerate()
+            .filter_map(|(i, r)| Some((i, r, failure_label(r)?)));
+        for (k, (i, r, why)) in failed.enumerate() {
+            let p = (
+                lx(r.wall_seconds.max(10f64.powf(x0))),
+                top - step * (k % 5) as f64,
+            );
             c.draw_series(std::iter::once(Cross::new(
                 p,
                 6,
