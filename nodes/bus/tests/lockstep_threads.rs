@@ -45,6 +45,16 @@ fn two_threads_in_lock_step_match_the_in_process_law() {
     remote.targets = targets;
     let mut link = SimEnd::new(&run, "t_sim", cfg).unwrap();
     link.set_handover(remote.servo.name(), remote.servo.state());
+    // the servo thread attaches in its own time (late on a loaded machine): start once it has,
+    // so that the boundary log holds the law change only, not a wait for the first servo
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while link.servos_attached() == 0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the servo thread did not attach within 30 s"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let mut local = fixture();
     local.targets = targets;
     let mut l = law();
