@@ -320,13 +320,17 @@ fn a_remote_worker_killed_mid_probe_has_its_job_requeued() {
     let mut cmd = a.command(binaries());
     cmd.arg(campaign(&dir, &name, 1, Some((&worker, domain))))
         .arg("--quiet");
-    let run = spawn(cmd, None);
+    let mut run = spawn(cmd, None);
     // a probe running on the remote worker (worker 1)
     let t0 = Instant::now();
     let killed = loop {
         assert!(
             t0.elapsed() < Duration::from_secs(240),
             "no probe ever ran on the remote worker"
+        );
+        assert!(
+            matches!(run.0.try_wait(), Ok(None)),
+            "the campaign ended before a probe ran on the remote worker"
         );
         let running = journal(&out).is_some_and(|j| {
             j["entries"].as_object().unwrap().iter().any(|(id, e)| {

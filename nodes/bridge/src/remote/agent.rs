@@ -237,8 +237,38 @@ struct Prepared {
     renames: Vec<(String, String)>,
 }
 
+/// The process id of another live worker of this name on this host (its iceoryx2 node
+/// `dem_worker_<name>`): two would drive the same simulator services (`<name>_w0`).
+fn running_twin(name: &str) -> Option<i32> {
+    use iceoryx2::node::NodeView;
+    let node_name = format!("dem_worker_{name}");
+    let own = std::process::id() as i32;
+    let mut found = None;
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let _ = iceoryx2::prelude::Node::<dem_bus::ports::Svc>::list(
+        iceoryx2::config::Config::global_config(),
+        |state| {
+            if let iceoryx2::prelude::NodeState::Alive(v) = &state
+                && let Some(d) = v.details()
+                && d.name().as_str() == node_name
+                && d.process_id().value() != own
+            {
+                found = Some(d.process_id().value());
+            }
+            iceoryx2::prelude::CallbackProgression::Continue
+        },
+    );
+    found
+}
+
 /// Runs a remote worker until SIGINT/SIGTERM.
 pub fn run(cfg: AgentConfig) -> Result<()> {
+    if let Some(pid) = running_twin(&cfg.name) {
+        anyhow::bail!(
+            "another dem-bridge worker named {} runs on this host (pid {pid}): one per name",
+            cfg.name
+        );
+    }
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = Arc::clone(&stop);
