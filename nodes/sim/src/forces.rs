@@ -16,6 +16,15 @@
 //! enters every contact, interior or across the boundary. A pair that is not touching loses its
 //! history. The force on `j` is `F_N n + F_T t`, on `i` its opposite; both disks receive the
 //! torque `-R F_T`.
+//!
+//! What a law does not model costs nothing: without damping (`zeta = 0`) the dashpot is
+//! skipped; without friction (`mu = 0`, the lubricated preparation) the engine's pass
+//! ([`contact_forces_accumulate`]) runs a loop of its own that computes no tangential
+//! increment, adds nothing to the sums the torques come from, and neither reads nor writes the
+//! tangential history. The history stays at zero, so a later switch to friction starts every
+//! contact from `u_T = 0` (the first frictionless pass after a frictional one clears what
+//! friction left). The gather path [`contact_forces`] keeps the general loop, which writes
+//! `u_T = 0` pair by pair without friction: the same state.
 
 use rayon::prelude::*;
 
@@ -186,6 +195,65 @@ impl<'a> Kernel<'a> {
             ratio: h * bi.inv_diameter.max(bj.inv_diameter),
         }
     }
+
+    /// [`Kernel::pair`] for a law without friction: the normal force alone, the same
+    /// arithmetic bit for bit, with no tangential history read or written.
+    #[inline(always)]
+    fn pair_frictionless<const DAMPED: bool>(&self, p: Pair) -> PairOutcome {
+        let (inp, law) = (self.inp, self.inp.law);
+        let (bi, bj) = (&inp.bodies[p.i as usize], &inp.bodies[p.j as usize]);
+        let (n1, n2) = (p.n1 as f64, p.n2 as f64);
+        let lx = bj.r.x - bi.r.x + self.a1.x * n1 + self.a2.x * n2;
+        let ly = bj.r.y - bi.r.y + self.a1.y * n1 + self.a2.y * n2;
+        let sum = bi.radius + bj.radius;
+        let d2 = lx * lx + ly * ly;
+        if d2 >= sum * sum || d2.is_nan() {
+            return PairOutcome {
+                f: Vec2::zeros(),
+                f_n: 0.0,
+                f_t: 0.0,
+                ratio: if d2.is_nan() { f64::INFINITY } else { 0.0 },
+            };
+        }
+        let dist = d2.sqrt();
+        let inv = 1.0 / dist;
+        let (nx, ny) = (lx * inv, ly * inv);
+        let h = sum - dist;
+        let mut f_n = law.kn * h;
+        if DAMPED {
+            let (l, v) = (inp.l, (bj.v - bi.v));
+            let dvx = v.x + l[(0, 0)] * lx + l[(0, 1)] * ly;
+            let dvy = v.y + l[(1, 0)] * lx + l[(1, 1)] * ly;
+            let alpha = if self.per_pair_alpha {
+                law.alpha(
+                    self.particles.mass[p.i as usize],
+                    self.particles.mass[p.j as usize],
+                )
+            } else {
+                self.alpha_global
+            };
+            f_n -= alpha * (dvx * nx + dvy * ny);
+        }
+        let f_n = f_n.max(0.0);
+        // the expression of the frictional law with F_T = 0 (it fixes the signs of zeros)
+        let f_t = 0.0;
+        PairOutcome {
+            f: Vec2::new(nx * f_n - ny * f_t, ny * f_n + nx * f_t),
+            f_n,
+            f_t,
+            ratio: h * bi.inv_diameter.max(bj.inv_diameter),
+        }
+    }
+}
+
+/// Clears the tangential history a frictional pass left (a law switched from `mu > 0` to
+/// `mu = 0`), as the frictionless branch of [`Kernel::pair`] would, pair by pair. When the
+/// history is clear already (every later frictionless pass) this is one read of the array.
+fn clear_history(ut: &mut [f64]) {
+    // on the bits: -0.0 is cleared to +0.0 too
+    if ut.iter().fold(0u64, |a, u| a | u.to_bits()) != 0 {
+        ut.fill(0.0);
+    }
 }
 
 /// The worse of two overlaps: larger ratio, ties by smaller pair index (exact, order-free).
@@ -240,10 +308,36 @@ pub fn contact_forces(
 }
 
 /// Evaluates a run of pairs and accumulates the net force and the sum of tangential forces of
-/// each disk into `acc` (zeroed first), in pair order. Returns the worst overlap with its pair
-/// index relative to `pairs`.
+/// each disk into `acc` (zeroed first), in pair order; updates `u_T`. Without friction
+/// (`mu = 0`) a loop of its own evaluates the normal forces alone and leaves `u_T` at zero
+/// (see the module documentation). Returns the worst overlap with its pair index relative to
+/// `pairs`.
 #[allow(clippy::too_many_arguments)]
 pub fn contact_forces_accumulate(
+    inp: &ForceInputs<'_>,
+    particles: &Particles,
+    pairs: &[Pair],
+    ut: &mut [f64],
+    fnorm: &mut [f64],
+    ftan: &mut [f64],
+    acc: &mut [Accumulated],
+) -> WorstOverlap {
+    if inp.law.mu > 0.0 {
+        return accumulate(inp, particles, pairs, ut, fnorm, ftan, acc);
+    }
+    clear_history(ut);
+    if inp.law.zeta > 0.0 {
+        accumulate_frictionless::<true>(inp, particles, pairs, fnorm, ftan, acc)
+    } else {
+        accumulate_frictionless::<false>(inp, particles, pairs, fnorm, ftan, acc)
+    }
+}
+
+/// [`contact_forces_accumulate`] with friction. Out of line, so that it compiles to the same
+/// loop as before the frictionless one existed (inlined into the dispatcher, register
+/// allocation around it changed and the step got about 6 % slower).
+#[inline(never)]
+fn accumulate(
     inp: &ForceInputs<'_>,
     particles: &Particles,
     pairs: &[Pair],
@@ -270,6 +364,40 @@ pub fn contact_forces_accumulate(
         let aj = &mut acc[p.j as usize];
         aj.force += out.f;
         aj.ft_sum += out.f_t;
+        if out.ratio > worst.ratio {
+            worst = WorstOverlap {
+                ratio: out.ratio,
+                pair: k,
+            };
+        }
+    }
+    worst
+}
+
+/// [`contact_forces_accumulate`] without friction: net normal forces only (the sums of
+/// tangential forces stay 0, hence no torque).
+#[inline(never)]
+fn accumulate_frictionless<const DAMPED: bool>(
+    inp: &ForceInputs<'_>,
+    particles: &Particles,
+    pairs: &[Pair],
+    fnorm: &mut [f64],
+    ftan: &mut [f64],
+    acc: &mut [Accumulated],
+) -> WorstOverlap {
+    let kernel = Kernel::new(inp, particles);
+    acc.iter_mut().for_each(|a| *a = Accumulated::default());
+    let mut worst = WorstOverlap::default();
+    for (k, (&p, (fnorm, ftan))) in pairs
+        .iter()
+        .zip(fnorm.iter_mut().zip(ftan.iter_mut()))
+        .enumerate()
+    {
+        let out = kernel.pair_frictionless::<DAMPED>(p);
+        *fnorm = out.f_n;
+        *ftan = out.f_t;
+        acc[p.i as usize].force -= out.f;
+        acc[p.j as usize].force += out.f;
         if out.ratio > worst.ratio {
             worst = WorstOverlap {
                 ratio: out.ratio,
