@@ -4,8 +4,18 @@
 //! with the given stiffnesses, warms up untimed, then times `--steps` steps in a rayon pool of
 //! `--threads` threads, at rest (`L = 0`) or under a constant axial strain rate (`--deform`).
 //! Human-readable lines go to stderr; the last line of stdout is one JSON object:
-//! `{"particles", "steps", "threads", "seconds", "particle_steps_per_s",
-//! "contacts_per_particle", ...}`.
+//! `{"particles", "steps", "threads", "seconds", "particle_steps_per_s", "cpu_seconds",
+//! "cpu_particle_steps_per_s", "contacts_per_particle", ..., "digest"}`. `cpu_seconds` is the
+//! on-CPU time of the thread that ran the timed loop (Linux `schedstat`; `null` elsewhere):
+//! on a shared machine it leaves out the time the thread waited for a core, and with one
+//! thread it is the whole work. `digest` is that of the final state, for bit-identity checks
+//! between builds.
+//!
+//! `--forces-only` times the contact-force stage alone on the packing as read (no warm-up
+//! steps): `--steps` evaluations of [`dem_sim::forces::contact_forces_accumulate`] over the
+//! whole Verlet list, on one thread, with the positions and velocities frozen. Every law then
+//! sees the same pairs and contacts, so laws that differ only in what they model (`--mu 0`,
+//! `--zeta 0`) are compared on identical geometry.
 //!
 //! `--calibrate-parallel` instead times a trivially parallel compute loop (a sum of square
 //! roots) on 1 thread and on `--threads` threads (all cores if `--threads 1`) and prints the
@@ -16,6 +26,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail, ensure};
 use clap::Parser;
+use dem_sim::forces::{Accumulated, Body, ForceInputs, contact_forces_accumulate};
 use dem_sim::lammps::{self, MassConvention};
 use dem_sim::{Cell, ContactLaw, DampingModel, Engine, Mat2, Particles, SimState, Vec2};
 use rayon::prelude::*;
@@ -62,6 +73,10 @@ struct Args {
     /// Axial strain rate of --deform (1/time, compression positive).
     #[arg(long, default_value_t = 1e-4)]
     rate: f64,
+    /// Time the contact-force stage alone on the frozen packing as read, without warm-up
+    /// (one thread; see the module documentation).
+    #[arg(long)]
+    forces_only: bool,
     /// Instead of the engine, time a trivially parallel loop on 1 and on --threads threads.
     #[arg(long)]
     calibrate_parallel: bool,
@@ -170,24 +185,37 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
     };
     let pool = pool(args.threads)?;
     let mut engine = Engine::new();
-    let (seconds, rebuilds) = pool.install(|| -> Result<(f64, u64)> {
+    let (seconds, rebuilds, cpu) = pool.install(|| -> Result<(f64, u64, Option<f64>)> {
         engine.ensure_ready(&mut state)?;
+        if args.forces_only {
+            let cpu0 = thread_cpu_seconds();
+            let seconds = forces_only(&mut state, args.steps);
+            return Ok((seconds, 0, cpu_since(cpu0)));
+        }
         for _ in 0..args.warmup {
             engine.step(&mut state, &l)?;
         }
+        let cpu0 = thread_cpu_seconds();
         let rebuilds0 = engine.rebuilds;
         let start = Instant::now();
         for _ in 0..args.steps {
             engine.step(&mut state, &l)?;
         }
-        Ok((start.elapsed().as_secs_f64(), engine.rebuilds - rebuilds0))
+        let seconds = start.elapsed().as_secs_f64();
+        Ok((seconds, engine.rebuilds - rebuilds0, cpu_since(cpu0)))
     })?;
     let rate = (n as f64 * args.steps as f64) / seconds;
+    let cpu_rate = cpu.map(|c| (n as f64 * args.steps as f64) / c);
     let contacts = state.neighbors.contacts() as f64 / n as f64;
     let pairs = state.neighbors.pairs.len() as f64 / n as f64;
     eprintln!(
-        "{} steps x {n} disks on {} thread(s){}: {seconds:.3} s, {rate:.4e} particle-steps/s, {:.1} ns per particle-step",
+        "{} {} x {n} disks on {} thread(s){}: {seconds:.3} s, {rate:.4e} particle-steps/s, {:.1} ns per particle-step",
         args.steps,
+        if args.forces_only {
+            "force-stage evaluations (frozen configuration)"
+        } else {
+            "steps"
+        },
         args.threads,
         if args.deform {
             format!(" (deforming, rate {:e})", args.rate)
@@ -201,16 +229,70 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.steps as f64 / rebuilds.max(1) as f64
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"deform\":{},\"pairs_per_particle\":{}}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
         args.steps,
         args.threads,
         num(seconds),
         num(rate),
+        cpu.map_or("null".to_string(), num),
+        cpu_rate.map_or("null".to_string(), num),
         num(contacts),
         args.deform,
         num(pairs),
+        args.forces_only,
+        num(args.mu),
+        num(args.zeta),
+        dem_sim::checkpoint::digest(&state),
     );
     Ok(())
+}
+
+/// On-CPU time of the calling thread so far (seconds), from `/proc/thread-self/schedstat`
+/// (Linux); `None` where that is not available.
+fn thread_cpu_seconds() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: u64 = text.split_whitespace().next()?.parse().ok()?;
+    Some(ns as f64 * 1e-9)
+}
+
+/// On-CPU seconds of the calling thread since `start` (see [`thread_cpu_seconds`]).
+fn cpu_since(start: Option<f64>) -> Option<f64> {
+    Some(thread_cpu_seconds()? - start?)
+}
+
+/// Seconds for `evaluations` passes of the contact-force stage over the whole Verlet list of
+/// `state`, positions and velocities frozen (the tangential history still evolves).
+fn forces_only(state: &mut SimState, evaluations: u64) -> f64 {
+    let bodies = Body::collect(&state.particles, &state.cell.h);
+    let mut acc = vec![Accumulated::default(); state.particles.len()];
+    let SimState {
+        particles,
+        cell,
+        law,
+        neighbors,
+        dt,
+        ..
+    } = state;
+    let inputs = ForceInputs {
+        law,
+        bodies: &bodies,
+        h: &cell.h,
+        l: &cell.l,
+        dt: *dt,
+    };
+    let start = Instant::now();
+    for _ in 0..evaluations {
+        std::hint::black_box(contact_forces_accumulate(
+            &inputs,
+            particles,
+            &neighbors.pairs,
+            &mut neighbors.ut,
+            &mut neighbors.fnorm,
+            &mut neighbors.ftan,
+            &mut acc,
+        ));
+    }
+    start.elapsed().as_secs_f64()
 }
 
 /// Seconds for one parallel sum of `sqrt(i)` over `0..elements` (best of 3) and the sum.
