@@ -11,6 +11,8 @@ use dem_sim::cell::{Mat2, Vec2};
 use dem_sim::engine::SimState;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::PortFactory as _;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use crate::ports::Svc;
 
@@ -118,10 +120,12 @@ pub struct Published {
     pub contacts: usize,
 }
 
-/// The two snapshot publishers of a run.
+/// The two snapshot publishers of a run, with their services (to see who subscribes).
 pub struct SnapshotPublishers {
     particles: Publisher<Svc, [ParticleRecord], SnapshotHeader>,
     contacts: Publisher<Svc, [ContactRecord], SnapshotHeader>,
+    particle_service: PortFactory<Svc, [ParticleRecord], SnapshotHeader>,
+    contact_service: PortFactory<Svc, [ContactRecord], SnapshotHeader>,
 }
 
 impl std::fmt::Debug for SnapshotPublishers {
@@ -130,21 +134,28 @@ impl std::fmt::Debug for SnapshotPublishers {
     }
 }
 
+type SlicePort<T> = (
+    Publisher<Svc, [T], SnapshotHeader>,
+    PortFactory<Svc, [T], SnapshotHeader>,
+);
+
 fn slice_publisher<T>(
     node: &Node<Svc>,
     run: &str,
     topic: &str,
     initial: usize,
-) -> Result<Publisher<Svc, [T], SnapshotHeader>>
+) -> Result<SlicePort<T>>
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
-    slice_pubsub::<T>(node, run, topic)?
+    let service = slice_pubsub::<T>(node, run, topic)?;
+    let publisher = service
         .publisher_builder()
         .initial_max_slice_len(initial.max(1))
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()
-        .with_context(|| format!("creating the {topic} publisher"))
+        .with_context(|| format!("creating the {topic} publisher"))?;
+    Ok((publisher, service))
 }
 
 fn send_slice<T>(
@@ -171,10 +182,39 @@ impl SnapshotPublishers {
     /// Creates both publishers, sized for `particles` and `contacts` records (they grow by
     /// powers of two when a snapshot is larger).
     pub fn new(node: &Node<Svc>, run: &str, particles: usize, contacts: usize) -> Result<Self> {
+        let (particles, particle_service) =
+            slice_publisher(node, run, dem_msgs::topics::PARTICLES, particles)?;
+        let (contacts, contact_service) =
+            slice_publisher(node, run, dem_msgs::topics::CONTACTS, contacts)?;
         Ok(SnapshotPublishers {
-            particles: slice_publisher(node, run, dem_msgs::topics::PARTICLES, particles)?,
-            contacts: slice_publisher(node, run, dem_msgs::topics::CONTACTS, contacts)?,
+            particles,
+            contacts,
+            particle_service,
+            contact_service,
         })
+    }
+
+    /// Whether any subscriber is connected to either snapshot topic now. The services keep no
+    /// history, so a snapshot published while this is false reaches nobody.
+    pub fn has_subscribers(&self) -> bool {
+        self.particle_service
+            .dynamic_config()
+            .number_of_subscribers()
+            > 0
+            || self
+                .contact_service
+                .dynamic_config()
+                .number_of_subscribers()
+                > 0
+    }
+
+    /// [`SnapshotPublishers::publish`] if anyone subscribes ([`Self::has_subscribers`]);
+    /// otherwise builds nothing and returns `None`.
+    pub fn publish_if_subscribed(&self, state: &SimState) -> Result<Option<Published>> {
+        if !self.has_subscribers() {
+            return Ok(None);
+        }
+        self.publish(state).map(Some)
     }
 
     /// Builds, validates and publishes the particle and contact snapshots of `state`.
@@ -275,6 +315,35 @@ mod tests {
         for (g, w) in got.iter().zip(want) {
             assert!((g - w).abs() <= 1e-12 * scale, "{got:?} vs {want:?}");
         }
+    }
+
+    #[test]
+    fn snapshots_are_built_only_for_subscribers() {
+        let lab = fixture();
+        let run = format!("snapshot_subscribers_{}", std::process::id());
+        let node = crate::ports::node(&run).expect("node");
+        let publishers = SnapshotPublishers::new(&node, &run, 400, 800).expect("publishers");
+        assert!(!publishers.has_subscribers());
+        assert_eq!(
+            publishers.publish_if_subscribed(&lab.sim).expect("skip"),
+            None
+        );
+        let sub = slice_pubsub::<ContactRecord>(&node, &run, dem_msgs::topics::CONTACTS)
+            .expect("service")
+            .subscriber_builder()
+            .create()
+            .expect("subscriber");
+        assert!(publishers.has_subscribers());
+        let sent = publishers
+            .publish_if_subscribed(&lab.sim)
+            .expect("publish")
+            .expect("a subscriber exists");
+        assert_eq!(sent.contacts, lab.sim.neighbors.contacts());
+        let sample = sub.receive().expect("receive").expect("a contact slice");
+        assert_eq!(sample.payload().len(), sent.contacts);
+        drop(sample);
+        drop(sub);
+        assert!(!publishers.has_subscribers());
     }
 
     #[test]

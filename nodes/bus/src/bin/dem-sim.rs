@@ -26,6 +26,8 @@ use dem_sim::checkpoint;
 use dem_sim::programme::{LAB_CHECKPOINT, Lab};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::Node;
+use iceoryx2::service::port_factory::PortFactory as _;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 #[derive(Parser)]
 #[command(about = "Simulator node (lock step with dem-servo over iceoryx2)")]
@@ -60,6 +62,8 @@ struct Args {
     node_name: String,
     /// Refresh the network diagnostics of the published cell state (rattlers, unbalanced
     /// forces, coordination: a pass over the contacts) every this many periods; 0: never.
+    /// While nobody subscribes to `cell_state`, neither the message nor its diagnostics are
+    /// built (the topic keeps no history).
     #[arg(long, default_value_t = 10)]
     diagnostics_every: u64,
     /// Serve jobs on /dem/<run>/jobs instead of running one stage.
@@ -108,7 +112,11 @@ type Traj = std::io::BufWriter<std::fs::File>;
 struct Stage {
     link: SimEnd,
     cell_pub: Publisher<Svc, dem_msgs::CellState, ()>,
+    /// The `cell_state` service, to see whether anyone subscribes.
+    cell_service: PortFactory<Svc, dem_msgs::CellState, ()>,
     net: NetworkDiagnostics,
+    /// A refresh of `net` was skipped because nobody subscribed to `cell_state`.
+    net_stale: bool,
     diagnostics_every: u64,
     stop: Arc<AtomicBool>,
     /// The snapshot publishers, created by the first `publish_snapshot` job.
@@ -168,22 +176,23 @@ impl Stage {
                 writeln!(w, "{step},{},{}", hex3(stress), hex3(rate))?;
             }
             done += 1;
-            if self.diagnostics_every > 0 && done.is_multiple_of(self.diagnostics_every) {
-                self.net = NetworkDiagnostics::measure(lab)?;
-            }
+            let monitored = self.monitored();
+            self.refresh_diagnostics(lab, done, monitored)?;
             // the stress of the new boundary is computed (and cached) by the next control step
             // anyway; publishing the state of the boundary just reached costs one message
             let boundary_stress = lab.stress()?;
-            match dem_bus::state::cell_state(lab, boundary_stress, &self.net) {
-                Ok(msg) => {
-                    self.cell_pub
-                        .send_copy(msg)
-                        .context("publishing cell_state")?;
+            if monitored {
+                match dem_bus::state::cell_state(lab, boundary_stress, &self.net) {
+                    Ok(msg) => {
+                        self.cell_pub
+                            .send_copy(msg)
+                            .context("publishing cell_state")?;
+                    }
+                    Err(e) => eprintln!(
+                        "dem-sim: cell_state not published at step {}: {e}",
+                        lab.sim.step
+                    ),
                 }
-                Err(e) => eprintln!(
-                    "dem-sim: cell_state not published at step {}: {e}",
-                    lab.sim.step
-                ),
             }
             if let Some(job) = self.current_job
                 && (done.is_multiple_of(report_every) || done == periods)
@@ -219,9 +228,33 @@ impl Stage {
         }
     }
 
+    /// Whether anyone subscribes to `cell_state` now. The topic keeps no history, so while
+    /// nobody does, the message and its network diagnostics are not even built.
+    fn monitored(&self) -> bool {
+        self.cell_service.dynamic_config().number_of_subscribers() > 0
+    }
+
+    /// Refreshes the network diagnostics every `diagnostics_every` periods (`periods` done so
+    /// far) while `monitored`; a refresh skipped for want of a subscriber is made up at the
+    /// first monitored period.
+    fn refresh_diagnostics(&mut self, lab: &mut Lab, periods: u64, monitored: bool) -> Result<()> {
+        let every = self.diagnostics_every;
+        if every == 0 || !(periods.is_multiple_of(every) || self.net_stale) {
+            return Ok(());
+        }
+        if monitored {
+            self.net = NetworkDiagnostics::measure(lab)?;
+            self.net_stale = false;
+        } else {
+            self.net_stale = true;
+        }
+        Ok(())
+    }
+
     /// Makes `lab` the lab of the stage: hands its servo state over and measures its network.
     fn adopt(&mut self, lab: &mut Lab) -> Result<()> {
         self.net = NetworkDiagnostics::measure(lab)?;
+        self.net_stale = false;
         self.link.set_handover(lab.servo.name(), lab.servo.state());
         Ok(())
     }
@@ -246,14 +279,15 @@ fn main() -> Result<()> {
     };
     let link = SimEnd::new(&args.run, &args.node_name, cfg)?;
     let state_node = dem_bus::ports::node(&format!("{}_state", args.node_name))?;
-    let cell_pub = dem_bus::ports::pubsub::<dem_msgs::CellState>(
+    let cell_service = dem_bus::ports::pubsub::<dem_msgs::CellState>(
         &state_node,
         &args.run,
         dem_msgs::topics::CELL_STATE,
-    )?
-    .publisher_builder()
-    .create()
-    .context("creating the cell_state publisher")?;
+    )?;
+    let cell_pub = cell_service
+        .publisher_builder()
+        .create()
+        .context("creating the cell_state publisher")?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
@@ -274,7 +308,9 @@ fn main() -> Result<()> {
         current_job: None,
         link,
         cell_pub,
+        cell_service,
         net: NetworkDiagnostics::default(),
+        net_stale: false,
         diagnostics_every: args.diagnostics_every,
         stop,
         snapshots: None,
@@ -381,14 +417,16 @@ impl dem_sim::programme::Controller for LinkCtl<'_> {
             step,
             reason: format!("{e:#}"),
         };
-        let every = self.stage.diagnostics_every;
-        if every > 0 && self.periods.is_multiple_of(every) {
-            self.stage.net = NetworkDiagnostics::measure(lab).map_err(io)?;
-        }
-        let stress = lab.stress()?;
-        if let Ok(msg) = dem_bus::state::cell_state(lab, stress, &self.stage.net) {
-            // monitoring is best effort: a full subscriber must not stop the stage
-            let _ = self.stage.cell_pub.send_copy(msg);
+        let monitored = self.stage.monitored();
+        self.stage
+            .refresh_diagnostics(lab, self.periods, monitored)
+            .map_err(io)?;
+        if monitored {
+            let stress = lab.stress()?;
+            if let Ok(msg) = dem_bus::state::cell_state(lab, stress, &self.stage.net) {
+                // monitoring is best effort: a full subscriber must not stop the stage
+                let _ = self.stage.cell_pub.send_copy(msg);
+            }
         }
         if self.periods.is_multiple_of(100) {
             let done = lab.sim.step - self.start_step;
@@ -437,20 +475,31 @@ fn rejected(detail: String) -> Outcome {
     }
 }
 
-/// Publishes the particle and contact snapshots of `lab` (creating the publishers on first use).
-fn publish_snapshot(stage: &mut Stage, node: &Node<Svc>, run: &str, lab: &Lab) -> Result<Outcome> {
-    let publishers = match stage.snapshots.take() {
-        Some(p) => p,
-        None => dem_bus::snapshot::SnapshotPublishers::new(
+/// The snapshot publishers of the stage, created on first use.
+fn snapshot_publishers<'a>(
+    stage: &'a mut Stage,
+    node: &Node<Svc>,
+    run: &str,
+    lab: &Lab,
+) -> Result<&'a dem_bus::snapshot::SnapshotPublishers> {
+    if stage.snapshots.is_none() {
+        stage.snapshots = Some(dem_bus::snapshot::SnapshotPublishers::new(
             node,
             run,
             lab.sim.particles.s.len(),
             lab.sim.neighbors.contacts(),
-        )?,
-    };
-    let sent = publishers.publish(&lab.sim);
-    stage.snapshots = Some(publishers);
-    let sent = sent?;
+        )?);
+    }
+    stage
+        .snapshots
+        .as_ref()
+        .context("snapshot publishers were just created")
+}
+
+/// Publishes the particle and contact snapshots of `lab` (a `publish_snapshot` job: built and
+/// sent whether or not anyone subscribes).
+fn publish_snapshot(stage: &mut Stage, node: &Node<Svc>, run: &str, lab: &Lab) -> Result<Outcome> {
+    let sent = snapshot_publishers(stage, node, run, lab)?.publish(&lab.sim)?;
     Ok(ok(serde_json::json!({
         "particles": sent.particles,
         "contacts": sent.contacts,
@@ -612,8 +661,11 @@ fn run_job(
             checkpoint::save(&result, &outcome, dem_bus::jobs::HOLD_KIND)?;
             checkpoint::save(&checkpoint, l, LAB_CHECKPOINT)?;
             dem_bus::snapshot::write_network(&network, &l.sim)?;
-            // the live analysis sees the network on the snapshot topics
-            if let Err(e) = publish_snapshot(stage, node, run, l) {
+            // subscribers (a recorder, a live viewer) see the network on the snapshot topics;
+            // with none, the records are not even built (the topics keep no history)
+            if let Err(e) = snapshot_publishers(stage, node, run, l)
+                .and_then(|p| p.publish_if_subscribed(&l.sim))
+            {
                 eprintln!("dem-sim: snapshot of the investigation point not published: {e:#}");
             }
             Ok(Outcome {
