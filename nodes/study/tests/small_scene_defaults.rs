@@ -77,7 +77,7 @@ fn small_scene_defaults_meet_the_bound() {
 }
 
 #[test]
-#[ignore = "the paper scene: 5600 disks, about half an hour on 2 cores"]
+#[ignore = "the paper scene: 5600 disks, about 5 minutes on 2 cores (measured 0.52%)"]
 fn paper_scene_defaults_meet_the_bound() {
     let e = defaults_error("paper_campaign.toml", 3);
     assert!(
