@@ -18,6 +18,39 @@ fn de<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("drawing: {e:?}")
 }
 
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    SVGBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The chart area of both kinds of chart: caption, margins, label areas, linear axes.
+fn frame<'a, 'b>(
+    root: &'a DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
+    title: &str,
+    x: (f64, f64),
+    y: (f64, f64),
+) -> Result<Chart<'a, 'b>> {
+    ChartBuilder::on(root)
+        .caption(title, ("sans-serif", 17))
+        .margin(15)
+        .x_label_area_size(48)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x.0..x.1, y.0..y.1)
+        .map_err(de)
+}
+
+/// The legend of the labelled series, at `position`.
+fn legend<'a, 'b: 'a>(c: &mut Chart<'a, 'b>, position: SeriesLabelPosition) -> Result<()> {
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .label_font(("sans-serif", 12))
+        .position(position)
+        .draw()
+        .map_err(de)
+}
+
 fn pow10_label(v: &f64) -> String {
     let r = v.round();
     if (v - r).abs() < 1e-9 {
@@ -74,13 +107,7 @@ pub fn pareto_svg(sweep: &SweepResult, bound: f64, title: &str) -> Result<String
     {
         let root = SVGBackend::with_string(&mut buf, (760, 520)).into_drawing_area();
         root.fill(&WHITE).map_err(de)?;
-        let mut c = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 17))
-            .margin(15)
-            .x_label_area_size(48)
-            .y_label_area_size(70)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(de)?;
+        let mut c = frame(&root, title, (x0, x1), (y0, y1))?;
         c.configure_mesh()
             .x_desc("wall time of the probe set, s (log)")
             .y_desc("relative error of deps (log)")
@@ -171,13 +198,7 @@ pub fn pareto_svg(sweep: &SweepResult, bound: f64, title: &str) -> Result<String
             )))
             .map_err(de)?;
         }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .label_font(("sans-serif", 12))
-            .position(SeriesLabelPosition::LowerLeft)
-            .draw()
-            .map_err(de)?;
+        legend(&mut c, SeriesLabelPosition::LowerLeft)?;
         root.present().map_err(de)?;
     }
     Ok(buf)
@@ -208,13 +229,7 @@ pub fn sizes_svg(sweep: &SweepResult, title: &str) -> Result<String> {
     {
         let root = SVGBackend::with_string(&mut buf, (760, 520)).into_drawing_area();
         root.fill(&WHITE).map_err(de)?;
-        let mut c = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 17))
-            .margin(15)
-            .x_label_area_size(48)
-            .y_label_area_size(70)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(de)?;
+        let mut c = frame(&root, title, (x0, x1), (y0, y1))?;
         c.configure_mesh()
             .x_desc("number of disks (log10)")
             .y_desc("angle, degrees")
@@ -249,13 +264,7 @@ pub fn sizes_svg(sweep: &SweepResult, title: &str) -> Result<String> {
                     .map_err(de)?;
             }
         }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .label_font(("sans-serif", 12))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(de)?;
+        legend(&mut c, SeriesLabelPosition::UpperRight)?;
         root.present().map_err(de)?;
     }
     Ok(buf)
