@@ -6,10 +6,13 @@
 //!   control boundary, answered by exactly one [`dem_msgs::ServoCommand`]; the simulator takes no
 //!   step without it, pauses when the servo is gone and resumes when one attaches, with the
 //!   servo law's state handed over;
+//! * [`compose`]: the servo law in the simulator's process (composition mode), answering
+//!   exactly as a servo process does;
 //! * [`convert`]: the exact, lossless mapping between the engine's types and the messages.
 //!
 //! The engine (`dem-sim`) and the laws (`dem-servo`) know nothing of this crate.
 
+pub mod compose;
 pub mod convert;
 pub mod jobs;
 pub mod lockstep;

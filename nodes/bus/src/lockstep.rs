@@ -532,21 +532,7 @@ impl ServoEnd {
                         continue;
                     }
                 }
-                // The simulator echoes the state of the last command it applied: a law of the
-                // same kind always continues from it (the identity in a continuous run; the
-                // checkpoint's state after a rewind; the old servo's after a restart). A law of
-                // another kind starts fresh at its first boundary.
-                let same_kind =
-                    input.handover_valid == 1 && input.handover_law()? == self.law.name();
-                if same_kind {
-                    self.law.set_state(input.handover_state);
-                } else if self.took_over.is_none() {
-                    self.law.reset();
-                }
-                if self.took_over.is_none() {
-                    self.took_over = Some(same_kind);
-                }
-                let cmd = command_for(&mut self.law, &input)?;
+                let cmd = answer_input(&mut self.law, &mut self.took_over, &input)?;
                 self.send(&cmd)?;
                 self.last = Some(cmd);
                 self.commands += 1;
@@ -562,4 +548,31 @@ impl ServoEnd {
             )?;
         }
     }
+}
+
+/// A servo's answer to one servo input: the handover rule, then the law.
+///
+/// The simulator echoes the state of the last command it applied: a law of the same kind
+/// always continues from it (the identity in a continuous run; the checkpoint's state after a
+/// rewind; the old servo's after a restart). A law of another kind starts fresh at its first
+/// boundary. `took_over` records, at the first boundary, which of the two happened.
+///
+/// Both the servo process ([`ServoEnd`]) and the servo composed into the simulator's process
+/// ([`crate::compose::ComposedServo`]) answer through this one function, so the two give
+/// bit-identical commands by construction.
+pub fn answer_input(
+    law: &mut ServoLaw,
+    took_over: &mut Option<bool>,
+    input: &ServoInput,
+) -> Result<ServoCommand> {
+    let same_kind = input.handover_valid == 1 && input.handover_law()? == law.name();
+    if same_kind {
+        law.set_state(input.handover_state);
+    } else if took_over.is_none() {
+        law.reset();
+    }
+    if took_over.is_none() {
+        *took_over = Some(same_kind);
+    }
+    command_for(law, input)
 }

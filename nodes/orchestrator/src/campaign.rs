@@ -203,6 +203,9 @@ pub struct RunSection {
     pub oversubscribe: bool,
     /// Record each worker's topics to MCAP (`mcap/`).
     pub record: bool,
+    /// Composition mode: each local worker's servo law runs inside its simulator's process
+    /// (no `dem-servo` process, no lock-step round trip; results are bit-identical).
+    pub compose_servo: bool,
     /// Remote workers reached over DDS (`[[run.remote]]`), besides the `workers` local ones.
     pub remote: Vec<RemoteSection>,
 }
@@ -213,6 +216,7 @@ impl Default for RunSection {
             workers: 2,
             oversubscribe: false,
             record: true,
+            compose_servo: false,
             remote: Vec::new(),
         }
     }
@@ -374,6 +378,10 @@ pub struct Resolved {
     pub remote: Vec<RemoteWorker>,
     /// Record MCAP logs.
     pub record: bool,
+    /// Local workers run their servo law in the simulator's process. Left out of the
+    /// serialised form when false (it changes no result).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub compose_servo: bool,
     /// Warnings (e.g. more workers than cores).
     pub warnings: Vec<String>,
 }
@@ -710,6 +718,7 @@ impl CampaignFile {
             workers: run.workers,
             remote,
             record: run.record,
+            compose_servo: run.compose_servo,
             warnings,
         })
     }

@@ -151,14 +151,15 @@ pub fn servo_args(r: &Resolved, compression: bool) -> Result<ServoArgs> {
 }
 
 /// Digest of what a campaign computes: the resolved campaign without the settings that do not
-/// change a single result (number of workers, recording, warnings, the spelling of the output
-/// path), so a campaign can be
+/// change a single result (number of workers, recording, composition mode, warnings, the
+/// spelling of the output path), so a campaign can be
 /// resumed with another number of workers.
 pub fn identity_digest(r: &Resolved) -> String {
     let mut id = r.clone();
     id.workers = 0;
     id.remote.clear();
     id.record = false;
+    id.compose_servo = false;
     id.warnings.clear();
     id.output = PathBuf::new();
     dem_sim::checkpoint::digest(&id)
@@ -399,7 +400,7 @@ fn worker_thread(
         let mut answers = Vec::new();
         let mut result = Ok(());
         let want = if job.alone { threads[0] } else { threads[1] };
-        if let Err(e) = worker.ensure_threads(want) {
+        if let Err(e) = worker.ensure_sim(want, &job.servo) {
             result = Err(JobError::Other {
                 worker: worker.index,
                 source: e,
@@ -516,6 +517,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
         let res = res_tx.clone();
         let pid_file = layout.logs().join(format!("{}_w{k}.sim.pid", r.name));
         let (name, bin_dir, logs) = (r.name.clone(), opts.bin_dir.clone(), layout.logs());
+        let compose = r.compose_servo;
         let (up_tx, up_rx) = mpsc::channel::<Result<()>>();
         let stop_worker = stop.clone();
         senders.push(tx);
@@ -523,6 +525,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
         threads.push(std::thread::spawn(move || {
             match Worker::start_with(&name, k, &bin_dir, &logs, record, engine_threads, transport) {
                 Ok(worker) => {
+                    let worker = worker.with_composed_servo(compose);
                     let _ = up_tx.send(Ok(()));
                     worker_thread(
                         worker,

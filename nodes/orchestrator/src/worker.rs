@@ -6,6 +6,10 @@
 //! servo alone is restarted in place (the simulator pauses meanwhile and continues from the
 //! echoed servo state, so the job's result does not change).
 //!
+//! In composition mode ([`Worker::with_composed_servo`]) there is no servo process: the
+//! simulator runs the servo law itself (`dem-sim --compose-servo`), bit-identically, and is
+//! restarted between job chains when a chain needs other servo settings.
+//!
 //! What stands behind a worker's job service is its [`Transport`]: on shared memory, the
 //! simulator itself; over DDS, a `dem-bridge link` process that serves the same job service
 //! locally and carries each job (the same JSON spec) to a remote `dem-bridge worker` beside the
@@ -124,6 +128,9 @@ pub struct Worker {
     /// Threads of the simulator's engine (`RAYON_NUM_THREADS`; results do not depend on it).
     threads: usize,
     transport: Transport,
+    /// Composition mode: the servo law runs inside the simulator's process
+    /// (`dem-sim --compose-servo`, built from `servo_args`); no `dem-servo` process.
+    composed: bool,
 }
 
 /// Starts a node (its own process group, output appended to `log`).
@@ -246,6 +253,7 @@ impl Worker {
             restarts: 0,
             threads: threads.max(1),
             transport,
+            composed: false,
         };
         // the simulator starts with the first job (with that job's thread count): a simulator
         // stopped while it creates its services would leave them half made
@@ -265,6 +273,19 @@ impl Worker {
             w.recorder = Some(spawn(&w.bin_dir.join("dem-recorder"), &args, &log)?);
         }
         Ok(w)
+    }
+
+    /// Composition mode for a local worker: its simulator runs the servo law in its own
+    /// process (bit-identical results, no lock-step round trip, no servo process to restart).
+    /// A remote worker keeps its own arrangement. Call before the first job.
+    pub fn with_composed_servo(mut self, on: bool) -> Self {
+        self.composed = on && !self.is_remote();
+        self
+    }
+
+    /// Whether the servo law runs inside the simulator's process.
+    pub fn is_composed(&self) -> bool {
+        self.composed
     }
 
     /// Whether the worker is reached over DDS.
@@ -328,6 +349,9 @@ impl Worker {
         if self.is_remote() {
             self.ensure_link(servo)?;
         } else if self.sim.is_none() {
+            if self.composed {
+                self.servo_args = Some(servo.clone());
+            }
             self.start_sim()?;
         }
         let t0 = Instant::now();
@@ -348,7 +372,7 @@ impl Worker {
         if let Some(s) = self.servo_args.clone().filter(|_| self.is_remote()) {
             return self.start_link(&s);
         }
-        let args = vec![
+        let mut args = vec![
             "--serve".to_string(),
             "--exit-with-parent".into(),
             // a simulator waiting for a servo that never comes (its supervisor died with it)
@@ -360,6 +384,25 @@ impl Worker {
             "--node-name".into(),
             format!("sim_{}", self.run),
         ];
+        if self.composed {
+            let s = self.servo_args.as_ref().with_context(|| {
+                format!(
+                    "worker {}: a composed simulator starts with its servo settings",
+                    self.index
+                )
+            })?;
+            args.extend([
+                "--compose-servo".to_string(),
+                "--servo-law".into(),
+                s.law.clone(),
+                "--servo-modulus".into(),
+                format!("{:e}", s.modulus),
+                "--servo-relax-time".into(),
+                format!("{:e}", s.relax_time),
+                "--servo-max-rate".into(),
+                format!("{:e}", s.max_rate),
+            ]);
+        }
         let log = self.log_dir.join(format!("{}.sim.log", self.run));
         let env = [("RAYON_NUM_THREADS", self.threads.to_string())];
         self.sim = Some(spawn_with(
@@ -396,6 +439,10 @@ impl Worker {
     /// Makes sure a servo built with `s` answers the simulator (restarting it if its settings
     /// differ or it died). Float arguments are printed exactly (`{:e}` round-trips).
     pub fn ensure_servo(&mut self, s: &ServoArgs) -> Result<()> {
+        if self.composed {
+            // the law is inside the simulator; its settings are those it was started with
+            return Ok(());
+        }
         let alive = match self.servo.as_mut() {
             Some(c) => matches!(c.try_wait(), Ok(None)),
             None => false,
@@ -429,6 +476,27 @@ impl Worker {
             return Ok(());
         }
         self.threads = threads;
+        self.restart_idle()
+    }
+
+    /// Makes the simulator ready for a chain of jobs that needs `threads` engine threads and
+    /// the servo `servo`: [`Worker::ensure_threads`], and for a composed worker a restart of
+    /// the idle simulator when its servo settings differ (a chain starts by loading a
+    /// checkpoint or preparing a specimen, so nothing is lost).
+    pub fn ensure_sim(&mut self, threads: usize, servo: &ServoArgs) -> Result<()> {
+        if self.composed && self.servo_args.as_ref() != Some(servo) {
+            self.servo_args = Some(servo.clone());
+            self.threads = threads.max(1);
+            if self.sim.is_none() {
+                return self.start_sim();
+            }
+            return self.restart_idle();
+        }
+        self.ensure_threads(threads)
+    }
+
+    /// Stops the idle simulator (and servo) and starts the simulator again.
+    fn restart_idle(&mut self) -> Result<()> {
         stop(&mut self.sim);
         stop(&mut self.servo);
         self.node.try_cleanup_dead_nodes();
@@ -465,6 +533,22 @@ impl Worker {
         let other = |source: anyhow::Error| JobError::Other { worker, source };
         if self.is_remote() {
             self.ensure_link(servo).map_err(other)?;
+        } else if self.composed && self.servo_args.as_ref() != Some(servo) {
+            // the composed law is part of the simulator: a new one means a new simulator,
+            // which only a job that starts a lab afresh may ask for
+            if !matches!(job, Job::LoadCheckpoint { .. } | Job::Prepare { .. }) {
+                return Err(other(anyhow::anyhow!(
+                    "composed servo settings changed before a `{:?}` job: they may change \
+                     only at a load_checkpoint or prepare job",
+                    job.kind()
+                )));
+            }
+            self.servo_args = Some(servo.clone());
+            if self.sim.is_some() {
+                self.restart_idle().map_err(other)?;
+            } else {
+                self.start_sim().map_err(other)?;
+            }
         } else if self.sim.is_none() {
             self.start_sim().map_err(other)?;
         }
@@ -481,7 +565,7 @@ impl Worker {
                 // the simulator has made its lock-step services before its job server: the
                 // servo starts only now, so the two never race to create them (a remote
                 // worker's servo is remote)
-                if !self.is_remote() {
+                if !self.is_remote() && !self.composed {
                     self.ensure_servo(servo).map_err(other)?;
                 }
                 break self

@@ -6,6 +6,7 @@
 //! One test runs the sequence, because every part compares with the first run:
 //! 1. two workers, uninterrupted: signs, homogeneity in an unloading direction, control probe;
 //! 2. one worker: every probe bit-identical (independent of the order and of the worker);
+//!    and two workers in composition mode (servo law inside each simulator): the same bits;
 //! 3. the orchestrator killed (SIGKILL) with some probes done, then resumed: bit-identical, and
 //!    the journal shows that no finished job ran again; the workers exit with it;
 //! 4. a worker's simulator killed while it runs a probe: the job is re-queued, the campaign
@@ -18,6 +19,11 @@ use dem_tests::{Child, node_binary, process_exists};
 use serde_json::Value;
 
 fn campaign(dir: &Path, name: &str, workers: usize) -> PathBuf {
+    campaign_with(dir, name, workers, "")
+}
+
+/// [`campaign`] with `run_extra` appended to its `[run]` section.
+fn campaign_with(dir: &Path, name: &str, workers: usize, run_extra: &str) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     let text = format!(
         r#"
@@ -41,6 +47,7 @@ levels = [1, 2]
 workers = {workers}
 oversubscribe = true
 record = false
+{run_extra}
 "#
     );
     let path = dir.join(format!("{name}.toml"));
@@ -257,6 +264,25 @@ fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
     let out_b = dir.join(format!("out_{name_b}"));
     run_to_end(&campaign(&dir, &name_b, 1));
     assert_eq!(probes(&out_b), a, "one worker vs two");
+
+    // 2b. composition mode: the servo law inside each simulator's process, same bits
+    let name_e = format!("ce{tag}");
+    let out_e = dir.join(format!("out_{name_e}"));
+    run_to_end(&campaign_with(&dir, &name_e, 2, "compose_servo = true"));
+    assert_eq!(probes(&out_e), a, "composed servo vs servo processes");
+    let logs = out_e.join("logs");
+    for k in 0..2 {
+        let sim_log = std::fs::read_to_string(logs.join(format!("{name_e}_w{k}.sim.log")))
+            .unwrap_or_default();
+        assert!(
+            sim_log.contains("composition mode"),
+            "worker {k} log: {sim_log}"
+        );
+        assert!(
+            !logs.join(format!("{name_e}_w{k}.servo.log")).exists(),
+            "worker {k} started a servo process"
+        );
+    }
 
     // 3. kill the orchestrator once some probes are done, then resume
     let name_c = format!("cc{tag}");

@@ -12,8 +12,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use dem_bus::compose::ServoSettings;
 use dem_bus::lockstep::{LockstepConfig, ServoEnd, ServoExit};
-use dem_servo::ServoLaw;
 
 #[derive(Parser)]
 #[command(about = "Stress-servo controller node (lock step with dem-sim over iceoryx2)")]
@@ -52,12 +52,14 @@ struct Args {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    let mut law = ServoLaw::by_name(&args.law, args.modulus, args.relax_time)
-        .context("--law / --modulus / --relax-time")?;
-    if let Some(r) = args.max_rate {
-        anyhow::ensure!(r > 0.0, "--max-rate = {r}: allowed > 0");
-        law.set_max_rate(r);
+    let law = ServoSettings {
+        law: args.law.clone(),
+        modulus: args.modulus,
+        relax_time: args.relax_time,
+        max_rate: args.max_rate,
     }
+    .build()
+    .context("--law / --modulus / --relax-time / --max-rate")?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))

@@ -4,6 +4,10 @@
 //! JSON summary. SIGINT/SIGTERM stop the run at the next control boundary; the checkpoint and
 //! the trajectory up to there are still written (nothing computed is lost).
 //!
+//! With `--compose-servo` (composition mode) the servo law runs in this process instead, built
+//! from the `--servo-*` settings, with the same arithmetic and handover rule as a `dem-servo`
+//! process (bit-identical results, no lock-step round trip).
+//!
 //! With `--serve` the node instead answers jobs ([`dem_bus::jobs::Job`]) on the
 //! request-response service `/dem/<run>/jobs` until a `shutdown` job or a signal.
 
@@ -16,6 +20,7 @@ use clap::Parser;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use dem_bus::compose::{ComposedServo, ServoLink, ServoSettings};
 use dem_bus::jobs::Job;
 use dem_bus::lockstep::{LockstepConfig, SimEnd};
 use dem_bus::ports::Svc;
@@ -72,6 +77,22 @@ struct Args {
     /// Stop when the process that started this one exits (supervisors that may be killed).
     #[arg(long)]
     exit_with_parent: bool,
+    /// Composition mode: run the servo law in this process (no `dem-servo` process and no
+    /// lock-step traffic; bit-identical to a `dem-servo` with the same `--servo-*` settings).
+    #[arg(long)]
+    compose_servo: bool,
+    /// Composition mode: law name in the registry (pi, parrinello_rahman).
+    #[arg(long, default_value = "pi", requires = "compose_servo")]
+    servo_law: String,
+    /// Composition mode: modulus the gains are tuned for (force/length, > 0).
+    #[arg(long, requires = "compose_servo")]
+    servo_modulus: Option<f64>,
+    /// Composition mode: closed-loop time constant (time unit of the scene, > 0).
+    #[arg(long, requires = "compose_servo")]
+    servo_relax_time: Option<f64>,
+    /// Composition mode: rate cap of stress-controlled components (1/time, > 0).
+    #[arg(long, requires = "compose_servo")]
+    servo_max_rate: Option<f64>,
 }
 
 fn parse_targets(text: &str) -> Result<Targets> {
@@ -110,7 +131,7 @@ type Traj = std::io::BufWriter<std::fs::File>;
 
 /// What the per-period loop needs, shared by the one-stage and the serve modes.
 struct Stage {
-    link: SimEnd,
+    link: ServoLink,
     cell_pub: Publisher<Svc, dem_msgs::CellState, ()>,
     /// The `cell_state` service, to see whether anyone subscribes.
     cell_service: PortFactory<Svc, dem_msgs::CellState, ()>,
@@ -277,7 +298,26 @@ fn main() -> Result<()> {
         max_pause: args.max_pause_s.map(Duration::from_secs_f64),
         ..LockstepConfig::default()
     };
-    let link = SimEnd::new(&args.run, &args.node_name, cfg)?;
+    let link = if args.compose_servo {
+        let settings = ServoSettings {
+            law: args.servo_law.clone(),
+            modulus: args
+                .servo_modulus
+                .context("--compose-servo needs --servo-modulus (force/length, > 0)")?,
+            relax_time: args
+                .servo_relax_time
+                .context("--compose-servo needs --servo-relax-time (time, > 0)")?,
+            max_rate: args.servo_max_rate,
+        };
+        let law = settings.build().context("--servo-law / --servo-*")?;
+        eprintln!(
+            "dem-sim: composition mode, servo law `{}` in this process",
+            law.name()
+        );
+        ServoLink::Composed(ComposedServo::new(law))
+    } else {
+        ServoLink::Bus(Box::new(SimEnd::new(&args.run, &args.node_name, cfg)?))
+    };
     let state_node = dem_bus::ports::node(&format!("{}_state", args.node_name))?;
     let cell_service = dem_bus::ports::pubsub::<dem_msgs::CellState>(
         &state_node,
@@ -351,7 +391,8 @@ fn one_stage(args: &Args, stage: &mut Stage, mut lab: Lab, periods: u64) -> Resu
         "interrupted": end.done < periods,
         "seconds": start.elapsed().as_secs_f64(),
         "digest": checkpoint::digest(&lab.sim),
-        "events": stage.link.log.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>(),
+        "events": stage.link.events().iter().map(|e| format!("{e:?}")).collect::<Vec<_>>(),
+        "composed_servo": stage.link.is_composed(),
         "last_law": stage.link.last_law().map(|(l, _)| l.clone()),
     });
     println!("{summary}");
