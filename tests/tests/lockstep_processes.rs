@@ -183,3 +183,82 @@ fn servo_kill_restart_and_swap_keep_the_trajectory_bit_identical() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Composition mode: `dem-sim --compose-servo` runs the law in its own process, with no
+/// `dem-servo` anywhere; its trajectory equals the in-process reference bit for bit (the law
+/// takes over the checkpoint's state, as an attaching servo process does).
+#[test]
+fn composed_servo_gives_the_in_process_trajectory() {
+    let run = format!("composed_{}", std::process::id());
+    let lab: Lab = checkpoint::load(&fixture(), LAB_CHECKPOINT).unwrap();
+    let periods = 800u64;
+    let t0 = lab.scale.time_unit();
+    let targets = Targets::biaxial(1.0, 1e-3 / t0);
+    let dir = std::env::temp_dir().join(&run);
+    std::fs::create_dir_all(&dir).unwrap();
+    let traj = dir.join("trajectory.csv");
+    let rate = format!("{}", 1e-3 / t0);
+    let targets_arg = format!("stress:1,rate:{rate},stress:0");
+    let (m, r, x) = (MODULUS.to_string(), RELAX.to_string(), MAX_RATE.to_string());
+    let sim = Child::spawn(
+        &node_binary("dem-sim"),
+        &[
+            "--run",
+            &run,
+            "--checkpoint",
+            fixture().to_str().unwrap(),
+            "--targets",
+            &targets_arg,
+            "--periods",
+            &periods.to_string(),
+            "--trajectory",
+            traj.to_str().unwrap(),
+            "--compose-servo",
+            "--servo-law",
+            "pi",
+            "--servo-modulus",
+            &m,
+            "--servo-relax-time",
+            &r,
+            "--servo-max-rate",
+            &x,
+        ],
+    );
+    let (ok, out) = sim.finish(Duration::from_secs(120));
+    assert!(ok, "dem-sim failed: {out}");
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["composed_servo"], true, "{summary}");
+    assert_eq!(summary["periods"], periods, "{summary}");
+    let (expected, digest, _) = reference(periods, u64::MAX, targets);
+    let got: Vec<String> = std::fs::read_to_string(&traj)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(String::from)
+        .collect();
+    assert_eq!(got, expected, "composed trajectory vs in-process");
+    assert_eq!(summary["digest"].as_str().unwrap(), digest);
+
+    // the composed settings are checked like a servo's: the field is named
+    let bad = std::process::Command::new(node_binary("dem-sim"))
+        .args([
+            "--run",
+            &run,
+            "--checkpoint",
+            fixture().to_str().unwrap(),
+            "--periods",
+            "1",
+            "--compose-servo",
+            "--servo-modulus",
+            &m,
+            "--servo-relax-time",
+            &r,
+            "--servo-max-rate=-1",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success(), "a negative rate cap must be refused");
+    assert!(err.contains("max_rate"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
