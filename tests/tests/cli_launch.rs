@@ -252,6 +252,27 @@ fn demo_launch_file_finishes_with_prefixed_logs() {
     assert!(nodes_of(&run).is_empty(), "{:?}", nodes_of(&run));
 }
 
+/// The composed demo (simulator and servo law in one process) ends in the lock-step demo's
+/// state, bit for bit, with one process started.
+#[test]
+fn composed_demo_ends_where_the_lockstep_demo_ends() {
+    let _g = serial();
+    let mut digests = Vec::new();
+    for (demo, processes) in [("lockstep_demo", 2), ("composed_demo", 1)] {
+        let run = run_id(demo);
+        let file = workspace().join(format!("launch_scripts/{demo}.toml"));
+        let mut l = launch(&file, &[format!("run={run}")]);
+        let status = l.wait(Duration::from_secs(120)).expect("dem launch hangs");
+        assert!(status.success(), "{demo} failed\n{}", l.dump());
+        assert_eq!(started_pids(&l).len(), processes, "{demo}\n{}", l.dump());
+        let s = summary(&l);
+        assert_eq!(s["periods"], 3000, "{demo}: {s}");
+        digests.push(s["digest"].as_str().unwrap_or_default().to_string());
+    }
+    assert!(!digests[0].is_empty());
+    assert_eq!(digests[0], digests[1], "composed vs separate processes");
+}
+
 #[test]
 fn ctrl_c_stops_every_node_within_the_grace_period() {
     let _g = serial();
