@@ -206,6 +206,10 @@ pub struct RunSection {
     /// Composition mode: each local worker's servo law runs inside its simulator's process
     /// (no `dem-servo` process, no lock-step round trip; results are bit-identical).
     pub compose_servo: bool,
+    /// Publish (and, with `record`, record) the particle and contact snapshots every this
+    /// many control periods of every stage and probe, 0..=1e9 (0: only at investigation
+    /// points).
+    pub snapshot_every: u64,
     /// Remote workers reached over DDS (`[[run.remote]]`), besides the `workers` local ones.
     pub remote: Vec<RemoteSection>,
 }
@@ -217,6 +221,7 @@ impl Default for RunSection {
             oversubscribe: false,
             record: true,
             compose_servo: false,
+            snapshot_every: 0,
             remote: Vec::new(),
         }
     }
@@ -382,8 +387,16 @@ pub struct Resolved {
     /// serialised form when false (it changes no result).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub compose_servo: bool,
+    /// Snapshots every this many control periods (0: only at investigation points). Left out
+    /// of the serialised form when 0 (it changes no result).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub snapshot_every: u64,
     /// Warnings (e.g. more workers than cores).
     pub warnings: Vec<String>,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 /// Whether `name` is a ROS 2 name token `[a-z][a-z0-9_]*` without `__` or a trailing `_`.
@@ -639,6 +652,9 @@ impl CampaignFile {
             ));
         }
         let run = &self.run;
+        if run.snapshot_every > 1_000_000_000 {
+            return Err(bad("run.snapshot_every", run.snapshot_every, "0..=1e9"));
+        }
         let remote = resolve_remote(&run.remote)?;
         let least = if remote.is_empty() { 1 } else { 0 };
         if !(least..=64).contains(&run.workers) {
@@ -719,6 +735,7 @@ impl CampaignFile {
             remote,
             record: run.record,
             compose_servo: run.compose_servo,
+            snapshot_every: run.snapshot_every,
             warnings,
         })
     }

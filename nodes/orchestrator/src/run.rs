@@ -160,6 +160,7 @@ pub fn identity_digest(r: &Resolved) -> String {
     id.remote.clear();
     id.record = false;
     id.compose_servo = false;
+    id.snapshot_every = 0;
     id.warnings.clear();
     id.output = PathBuf::new();
     dem_sim::checkpoint::digest(&id)
@@ -517,7 +518,7 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
         let res = res_tx.clone();
         let pid_file = layout.logs().join(format!("{}_w{k}.sim.pid", r.name));
         let (name, bin_dir, logs) = (r.name.clone(), opts.bin_dir.clone(), layout.logs());
-        let compose = r.compose_servo;
+        let (compose, snapshots) = (r.compose_servo, r.snapshot_every);
         let (up_tx, up_rx) = mpsc::channel::<Result<()>>();
         let stop_worker = stop.clone();
         senders.push(tx);
@@ -525,7 +526,9 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
         threads.push(std::thread::spawn(move || {
             match Worker::start_with(&name, k, &bin_dir, &logs, record, engine_threads, transport) {
                 Ok(worker) => {
-                    let worker = worker.with_composed_servo(compose);
+                    let worker = worker
+                        .with_composed_servo(compose)
+                        .with_snapshots(snapshots);
                     let _ = up_tx.send(Ok(()));
                     worker_thread(
                         worker,

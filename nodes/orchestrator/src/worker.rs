@@ -131,6 +131,8 @@ pub struct Worker {
     /// Composition mode: the servo law runs inside the simulator's process
     /// (`dem-sim --compose-servo`, built from `servo_args`); no `dem-servo` process.
     composed: bool,
+    /// Snapshots every this many control periods (`dem-sim --snapshot-every`; 0: none).
+    snapshot_every: u64,
 }
 
 /// Starts a node (its own process group, output appended to `log`).
@@ -188,8 +190,8 @@ fn stop(child: &mut Option<Child>) {
 }
 
 impl Worker {
-    /// Starts worker `index` of campaign `campaign`: its simulator (and recorder, if
-    /// `record` names an MCAP file). The servo starts with the first job.
+    /// Sets up worker `index` of campaign `campaign`. Its simulator (and its recorder, if
+    /// `record` names an MCAP file, and its servo) start with the first job.
     pub fn start(
         campaign: &str,
         index: usize,
@@ -237,7 +239,7 @@ impl Worker {
             .client_builder()
             .create()
             .context("creating the job client")?;
-        let mut w = Worker {
+        let w = Worker {
             index,
             run,
             bin_dir: bin_dir.to_path_buf(),
@@ -254,24 +256,11 @@ impl Worker {
             threads: threads.max(1),
             transport,
             composed: false,
+            snapshot_every: 0,
         };
         // the simulator starts with the first job (with that job's thread count): a simulator
-        // stopped while it creates its services would leave them half made
-        if let Some(path) = w.record.clone() {
-            let args = vec![
-                "--run".to_string(),
-                w.run.clone(),
-                "--out".into(),
-                path.display().to_string(),
-                "--topics".into(),
-                "cell_state,events,job_progress".into(),
-                "--node-name".into(),
-                format!("recorder_{}", w.run),
-                "--exit-with-parent".into(),
-            ];
-            let log = w.log_dir.join(format!("{}.recorder.log", w.run));
-            w.recorder = Some(spawn(&w.bin_dir.join("dem-recorder"), &args, &log)?);
-        }
+        // stopped while it creates its services would leave them half made. The recorder
+        // starts just before it (see [`Worker::ensure_recorder`]).
         Ok(w)
     }
 
@@ -281,6 +270,43 @@ impl Worker {
     pub fn with_composed_servo(mut self, on: bool) -> Self {
         self.composed = on && !self.is_remote();
         self
+    }
+
+    /// Periodic snapshots: the simulator publishes the particles and the contact network every
+    /// `every` control periods (0: none), and the recorder records them. Call before the
+    /// first job.
+    pub fn with_snapshots(mut self, every: u64) -> Self {
+        self.snapshot_every = every;
+        self
+    }
+
+    /// Starts the recorder of a local worker that records, if it is not running: its
+    /// subscriptions exist before the simulator's first boundary.
+    fn ensure_recorder(&mut self) -> Result<()> {
+        let Some(path) = self.record.clone() else {
+            return Ok(());
+        };
+        if self.recorder.is_some() || self.is_remote() {
+            return Ok(());
+        }
+        let mut topics = "cell_state,events,job_progress".to_string();
+        if self.snapshot_every > 0 {
+            topics.push_str(",particles,contacts");
+        }
+        let args = vec![
+            "--run".to_string(),
+            self.run.clone(),
+            "--out".into(),
+            path.display().to_string(),
+            "--topics".into(),
+            topics,
+            "--node-name".into(),
+            format!("recorder_{}", self.run),
+            "--exit-with-parent".into(),
+        ];
+        let log = self.log_dir.join(format!("{}.recorder.log", self.run));
+        self.recorder = Some(spawn(&self.bin_dir.join("dem-recorder"), &args, &log)?);
+        Ok(())
     }
 
     /// Whether the servo law runs inside the simulator's process.
@@ -372,6 +398,7 @@ impl Worker {
         if let Some(s) = self.servo_args.clone().filter(|_| self.is_remote()) {
             return self.start_link(&s);
         }
+        self.ensure_recorder()?;
         let mut args = vec![
             "--serve".to_string(),
             "--exit-with-parent".into(),
@@ -384,6 +411,12 @@ impl Worker {
             "--node-name".into(),
             format!("sim_{}", self.run),
         ];
+        if self.snapshot_every > 0 {
+            args.extend([
+                "--snapshot-every".to_string(),
+                self.snapshot_every.to_string(),
+            ]);
+        }
         if self.composed {
             let s = self.servo_args.as_ref().with_context(|| {
                 format!(

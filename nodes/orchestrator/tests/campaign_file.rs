@@ -234,6 +234,7 @@ fn every_field_is_range_checked() {
             "[probes]\nmax_steps = 1000\ncontrol_steps = 2000\n",
             "probes.control_steps",
         ),
+        ("[run]\nsnapshot_every = 2000000000\n", "run.snapshot_every"),
         ("[run]\nworkers = 0\n", "run.workers"),
         (
             "[run]\nworkers = 1000\noversubscribe = true\n",

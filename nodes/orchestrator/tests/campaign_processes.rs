@@ -25,6 +25,11 @@ fn campaign(dir: &Path, name: &str, workers: usize) -> PathBuf {
 /// [`campaign`] with `run_extra` appended to its `[run]` section.
 fn campaign_with(dir: &Path, name: &str, workers: usize, run_extra: &str) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
+    let record = if run_extra.contains("record") {
+        ""
+    } else {
+        "record = false"
+    };
     let text = format!(
         r#"
 name = "{name}"
@@ -46,7 +51,7 @@ levels = [1, 2]
 [run]
 workers = {workers}
 oversubscribe = true
-record = false
+{record}
 {run_extra}
 "#
     );
@@ -268,10 +273,23 @@ fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
     // 2b. composition mode: the servo law inside each simulator's process, same bits
     let name_e = format!("ce{tag}");
     let out_e = dir.join(format!("out_{name_e}"));
-    run_to_end(&campaign_with(&dir, &name_e, 2, "compose_servo = true"));
+    let extra = "compose_servo = true\nrecord = true\nsnapshot_every = 50";
+    run_to_end(&campaign_with(&dir, &name_e, 2, extra));
     assert_eq!(probes(&out_e), a, "composed servo vs servo processes");
     let logs = out_e.join("logs");
+    let mut snapshots = 0;
     for k in 0..2 {
+        // periodic snapshots, recorded by each worker's recorder
+        let mcap = out_e.join(format!("mcap/{name_e}_w{k}.mcap"));
+        let rec = dem_recorder::McapReader::open(&mcap)
+            .unwrap()
+            .read()
+            .unwrap();
+        snapshots += rec
+            .messages
+            .iter()
+            .filter(|m| matches!(m.message, dem_recorder::AnyMessage::ParticleSnapshot(_)))
+            .count();
         let sim_log = std::fs::read_to_string(logs.join(format!("{name_e}_w{k}.sim.log")))
             .unwrap_or_default();
         assert!(
@@ -283,6 +301,7 @@ fn campaigns_are_deterministic_resumable_and_survive_worker_deaths() {
             "worker {k} started a servo process"
         );
     }
+    assert!(snapshots > 10, "{snapshots} periodic snapshots recorded");
 
     // 3. kill the orchestrator once some probes are done, then resume
     let name_c = format!("cc{tag}");

@@ -71,6 +71,11 @@ struct Args {
     /// built (the topic keeps no history).
     #[arg(long, default_value_t = 10)]
     diagnostics_every: u64,
+    /// Publish the particle and contact snapshots every this many control periods of a stage
+    /// (0: only on a `publish_snapshot` job and at investigation points). Built only while
+    /// someone subscribes (a recorder given the `particles,contacts` topics, a viewer).
+    #[arg(long, default_value_t = 0)]
+    snapshot_every: u64,
     /// Serve jobs on /dem/<run>/jobs instead of running one stage.
     #[arg(long)]
     serve: bool,
@@ -140,8 +145,13 @@ struct Stage {
     net_stale: bool,
     diagnostics_every: u64,
     stop: Arc<AtomicBool>,
-    /// The snapshot publishers, created by the first `publish_snapshot` job.
+    /// The snapshot publishers, created at the start with `--snapshot-every`, else by the
+    /// first `publish_snapshot` job.
     snapshots: Option<dem_bus::snapshot::SnapshotPublishers>,
+    /// Periodic snapshots every this many periods of a stage (0: none).
+    snapshot_every: u64,
+    /// Periodic snapshots sent so far.
+    snapshots_sent: u64,
     /// Progress of the job being served (`JobProgress` on `job_progress`).
     progress_pub: Publisher<Svc, dem_msgs::JobProgress, ()>,
     /// The job being served, if any: its stage reports progress.
@@ -215,6 +225,7 @@ impl Stage {
                     ),
                 }
             }
+            self.periodic_snapshot(lab, done);
             if let Some(job) = self.current_job
                 && (done.is_multiple_of(report_every) || done == periods)
             {
@@ -246,6 +257,24 @@ impl Stage {
         let _ = p.set_message(&format!("run_stage: {done} of {periods} control periods"));
         if p.validate().is_ok() {
             let _ = self.progress_pub.send_copy(p);
+        }
+    }
+
+    /// Publishes the snapshots after `periods` periods of a stage when they are due and
+    /// someone subscribes (best effort: monitoring must not stop the run).
+    fn periodic_snapshot(&mut self, lab: &Lab, periods: u64) {
+        if self.snapshot_every == 0 || !periods.is_multiple_of(self.snapshot_every) {
+            return;
+        }
+        if let Some(p) = &self.snapshots {
+            match p.publish_if_subscribed(&lab.sim) {
+                Ok(Some(_)) => self.snapshots_sent += 1,
+                Ok(None) => {}
+                Err(e) => eprintln!(
+                    "dem-sim: snapshot at step {} not published: {e:#}",
+                    lab.sim.step
+                ),
+            }
         }
     }
 
@@ -354,7 +383,21 @@ fn main() -> Result<()> {
         diagnostics_every: args.diagnostics_every,
         stop,
         snapshots: None,
+        snapshot_every: args.snapshot_every,
+        snapshots_sent: 0,
     };
+    if args.snapshot_every > 0 {
+        // sized for the checkpoint if there is one; the slices grow by powers of two
+        let (n, c) = lab.as_ref().map_or((1, 1), |l| {
+            (l.sim.particles.s.len(), l.sim.neighbors.contacts())
+        });
+        stage.snapshots = Some(dem_bus::snapshot::SnapshotPublishers::new(
+            &state_node,
+            &args.run,
+            n,
+            c,
+        )?);
+    }
     if let Some(l) = lab.as_mut() {
         stage.adopt(l)?;
     }
@@ -393,6 +436,7 @@ fn one_stage(args: &Args, stage: &mut Stage, mut lab: Lab, periods: u64) -> Resu
         "digest": checkpoint::digest(&lab.sim),
         "events": stage.link.events().iter().map(|e| format!("{e:?}")).collect::<Vec<_>>(),
         "composed_servo": stage.link.is_composed(),
+        "snapshots_published": stage.snapshots_sent,
         "last_law": stage.link.last_law().map(|(l, _)| l.clone()),
     });
     println!("{summary}");
@@ -469,6 +513,7 @@ impl dem_sim::programme::Controller for LinkCtl<'_> {
                 let _ = self.stage.cell_pub.send_copy(msg);
             }
         }
+        self.stage.periodic_snapshot(lab, self.periods);
         if self.periods.is_multiple_of(100) {
             let done = lab.sim.step - self.start_step;
             let mut p = dem_msgs::JobProgress {
