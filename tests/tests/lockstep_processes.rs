@@ -262,3 +262,119 @@ fn composed_servo_gives_the_in_process_trajectory() {
     assert!(err.contains("max_rate"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Gains changed while running: a `pi` servo is replaced at a named step by another `pi` servo
+/// with other gains (what `dem servo swap --law pi --modulus ...` does). The new servo takes
+/// over the integral, the change is logged as a law change at that step, and the trajectory
+/// equals an in-process run that retunes the law at the same step.
+#[test]
+fn a_gain_change_at_a_named_step_is_logged_and_reproducible() {
+    let run = format!("retune_{}", std::process::id());
+    let lab: Lab = checkpoint::load(&fixture(), LAB_CHECKPOINT).unwrap();
+    let period = lab.control_period;
+    let periods = 1200u64;
+    let swap_step = lab.sim.step + 700 * period;
+    let t0 = lab.scale.time_unit();
+    let targets = Targets::biaxial(1.0, 1e-3 / t0);
+    let dir = std::env::temp_dir().join(&run);
+    std::fs::create_dir_all(&dir).unwrap();
+    let traj = dir.join("trajectory.csv");
+    let until = format!("{swap_step}");
+    let stiffer = 2.0 * MODULUS;
+    let mut first = servo(&run, "servo_a", "pi", &["--until-step", &until]);
+    let (m2, r, x) = (stiffer.to_string(), RELAX.to_string(), MAX_RATE.to_string());
+    let mut second = Child::spawn(
+        &node_binary("dem-servo"),
+        &[
+            "--run",
+            &run,
+            "--node-name",
+            "servo_b",
+            "--law",
+            "pi",
+            "--modulus",
+            &m2,
+            "--relax-time",
+            &r,
+            "--max-rate",
+            &x,
+            "--from-step",
+            &until,
+        ],
+    );
+    let rate = format!("{}", 1e-3 / t0);
+    let targets_arg = format!("stress:1,rate:{rate},stress:0");
+    let sim = Child::spawn(
+        &node_binary("dem-sim"),
+        &[
+            "--run",
+            &run,
+            "--checkpoint",
+            fixture().to_str().unwrap(),
+            "--targets",
+            &targets_arg,
+            "--periods",
+            &periods.to_string(),
+            "--trajectory",
+            traj.to_str().unwrap(),
+            "--max-pause-s",
+            "60",
+        ],
+    );
+    let (ok, out) = sim.finish(Duration::from_secs(120));
+    first.terminate(Duration::from_secs(5));
+    second.terminate(Duration::from_secs(5));
+    assert!(ok, "dem-sim failed: {out}");
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    let events: Vec<&str> = summary["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|e| e.as_str())
+        .collect();
+    let changes: Vec<&&str> = events
+        .iter()
+        .filter(|e| e.starts_with("LawChanged"))
+        .collect();
+    assert_eq!(changes.len(), 1, "{events:?}");
+    assert!(
+        changes[0].contains(&format!("step: {swap_step}"))
+            && changes[0].contains("from: \"pi\", to: \"pi\""),
+        "{events:?}"
+    );
+    // in process: the same law retuned at the swap step, keeping its integral
+    let mut ref_lab: Lab = checkpoint::load(&fixture(), LAB_CHECKPOINT).unwrap();
+    ref_lab.targets = targets;
+    let mut current = law("pi");
+    current.take_over_from(&ref_lab.servo);
+    let mut expected = Vec::new();
+    for _ in 0..periods {
+        if ref_lab.sim.step == swap_step {
+            let mut next = ServoLaw::by_name("pi", stiffer, RELAX).unwrap();
+            next.set_max_rate(MAX_RATE);
+            assert!(next.take_over_from(&current), "pi takes over pi");
+            current = next;
+        }
+        let step = ref_lab.sim.step;
+        let mut rate = [0.0; 3];
+        let stress = ref_lab
+            .control_step_with(|t, obs| {
+                rate = current.command(t, obs);
+                Ok(rate)
+            })
+            .unwrap();
+        expected.push(format!("{step},{},{}", hex3(stress), hex3(rate)));
+    }
+    let got: Vec<String> = std::fs::read_to_string(&traj)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(String::from)
+        .collect();
+    assert_eq!(got, expected, "trajectory with the gain change");
+    assert_eq!(
+        summary["digest"].as_str().unwrap(),
+        checkpoint::digest(&ref_lab.sim)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -109,7 +109,8 @@ pub enum BoundaryEvent {
     ServoLost { step: u64 },
     /// A servo (of the named law) answered after a pause, at this step.
     ServoAttached { step: u64, law: String },
-    /// The law answering changed at this step.
+    /// The law answering changed at this step: another law, or another servo of the same law
+    /// (a swap that changes its gains) taking over without a pause.
     LawChanged { step: u64, from: String, to: String },
 }
 
@@ -125,6 +126,8 @@ pub struct SimEnd {
     cfg: LockstepConfig,
     sequence: u64,
     handover: Option<(String, [f64; 3])>,
+    /// The servo (its command publisher) whose command was applied last.
+    last_servo: Option<iceoryx2::identifiers::UniquePublisherId>,
     /// Boundary events so far (also published on the event topic).
     pub log: Vec<BoundaryEvent>,
 }
@@ -154,6 +157,7 @@ impl SimEnd {
             cfg,
             sequence: 0,
             handover: None,
+            last_servo: None,
             log: Vec::new(),
         })
     }
@@ -201,6 +205,7 @@ impl SimEnd {
         loop {
             while let Some(sample) = self.cmd_sub.receive().context("receiving servo commands")? {
                 let cmd = *sample;
+                let servo = sample.header().publisher_id();
                 drop(sample);
                 if cmd.sequence != self.sequence || cmd.header.step != obs.step {
                     continue; // stale: an earlier boundary, or a duplicate
@@ -231,13 +236,25 @@ impl SimEnd {
                         law: law.clone(),
                     });
                 }
+                // a change of law, or another servo of the same law taking over without a pause
+                // (a swap that changes only the gains); a servo that attaches after a pause
+                // is a restart, logged above
+                let replaced =
+                    paused_since.is_none() && self.last_servo.is_some_and(|last| last != servo);
                 if let Some((old, _)) = &self.handover
-                    && *old != law
+                    && (*old != law || replaced)
                 {
-                    let text = format!(
-                        "controller `{old}` replaced by `{law}` at step {}",
-                        obs.step
-                    );
+                    let text = if *old == law {
+                        format!(
+                            "controller `{old}` replaced by another `{law}` servo at step {}",
+                            obs.step
+                        )
+                    } else {
+                        format!(
+                            "controller `{old}` replaced by `{law}` at step {}",
+                            obs.step
+                        )
+                    };
                     let old = old.clone();
                     self.event(
                         Severity::Info,
@@ -253,6 +270,7 @@ impl SimEnd {
                     });
                 }
                 self.handover = Some((law, cmd.law_state));
+                self.last_servo = Some(servo);
                 return Ok(cmd.strain_rate);
             }
             wait_for(

@@ -6,7 +6,9 @@
 //! servo answers every boundary before `N` and none after; the new one answers `N` and every
 //! later one, so exactly one servo answers each boundary and no step is lost. The simulator's
 //! lock step records the law change at `N` (`LawChanged` in its summary, an `Event` of code
-//! `CODE_SERVO_SWAPPED`).
+//! `CODE_SERVO_SWAPPED`). A swap to the same law with other gains (`--law pi --modulus ...`)
+//! is how gains change while running: it is recorded the same way (the simulator sees another
+//! servo's commands from `N` on, without a pause).
 //!
 //! The new law's initial state: a law of the **same kind** (same registry name) takes over the
 //! state the simulator hands over (the old law's last `law_state`, e.g. the PI integral), so
