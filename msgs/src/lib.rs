@@ -42,5 +42,6 @@ pub use snapshot::{ContactSnapshot, ParticleSnapshot};
 pub use strings::{ByteBuf, NulString};
 pub use types::{
     CellState, ContactRecord, Event, Header, JobProgress, JobRequest, JobResult, LifecycleCommand,
-    NodeState, ParticleRecord, ServoCommand, ServoInput, SnapshotHeader, wall_clock_ns,
+    NodeState, ParticleRecord, ServoCommand, ServoInput, SetpointCommand, SnapshotHeader,
+    wall_clock_ns,
 };

@@ -37,6 +37,8 @@ pub mod topics {
     pub const EVENTS: &str = "events";
     /// [`LifecycleCommand`](crate::LifecycleCommand)s to the servos of the run.
     pub const SERVO_LIFECYCLE: &str = "servo_lifecycle";
+    /// [`SetpointCommand`](crate::SetpointCommand)s to the simulator of the run.
+    pub const SETPOINT: &str = "setpoint";
 }
 
 /// Checks `token` is a ROS 2 name token: non-empty, ASCII letters, digits and underscores

@@ -10,7 +10,7 @@ use crate::snapshot::{ContactSnapshot, ParticleSnapshot};
 use crate::strings::NulString;
 use crate::types::{
     CellState, ContactRecord, Event, Header, JobProgress, JobRequest, JobResult, LifecycleCommand,
-    NodeState, ParticleRecord, ServoCommand, ServoInput, SnapshotHeader,
+    NodeState, ParticleRecord, ServoCommand, ServoInput, SetpointCommand, SnapshotHeader,
 };
 use crate::wire::{self, Dec, Decode};
 
@@ -79,6 +79,10 @@ pub const DEFINITIONS: &[(&str, &str)] = &[
     (
         "dem_msgs/msg/LifecycleCommand",
         include_str!("../msg/LifecycleCommand.msg"),
+    ),
+    (
+        "dem_msgs/msg/SetpointCommand",
+        include_str!("../msg/SetpointCommand.msg"),
     ),
 ];
 
@@ -693,6 +697,34 @@ impl TryFrom<wire::LifecycleCommand> for LifecycleCommand {
     }
 }
 
+impl From<&SetpointCommand> for wire::SetpointCommand {
+    fn from(m: &SetpointCommand) -> Self {
+        wire::SetpointCommand {
+            header: (&m.header).into(),
+            targets: m.targets,
+            at_step: m.at_step,
+            sequence: m.sequence,
+            modes: m.modes,
+        }
+    }
+}
+
+impl TryFrom<wire::SetpointCommand> for SetpointCommand {
+    type Error = MsgError;
+    fn try_from(w: wire::SetpointCommand) -> Result<Self, MsgError> {
+        let m = SetpointCommand {
+            header: (&w.header).into(),
+            targets: w.targets,
+            at_step: w.at_step,
+            sequence: w.sequence,
+            modes: w.modes,
+            _reserved: [0; 5],
+        };
+        m.validate()?;
+        Ok(m)
+    }
+}
+
 // ---- the trait for every type ----
 
 macro_rules! ros_message {
@@ -733,4 +765,5 @@ ros_message! {
     NodeState [];
     Event ["dem_msgs/msg/Header"];
     LifecycleCommand ["dem_msgs/msg/Header"];
+    SetpointCommand ["dem_msgs/msg/Header"];
 }

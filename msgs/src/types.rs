@@ -983,6 +983,79 @@ impl LifecycleCommand {
     }
 }
 
+/// New targets for the stage a simulator runs (a set-point change while running), from a
+/// local tool or, through the bridge, a ROS 2 node. Sent on `/dem/<run>/setpoint`. The
+/// simulator applies it at the control boundary `at_step` (0: the next boundary; a step that
+/// is not a boundary: the first boundary after it), records the step, and answers on
+/// `/dem/<run>/events` with an [`Event`] of code [`SetpointCommand::EVENT_APPLIED`] or
+/// [`SetpointCommand::EVENT_REFUSED`] whose text carries `sequence`. Only the stage of a
+/// one-stage run or of a `run_stage` job takes set-points: a probe, a preparation or a hold
+/// point follows its own protocol and refuses them.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("dem_msgs/msg/SetpointCommand")]
+pub struct SetpointCommand {
+    /// When it was sent; `header.step` is the latest step the sender knew of (0 if none).
+    pub header: Header,
+    /// Target per component `[11, 22, 12]`: a strain rate (1/t0) where the mode is strain
+    /// rate, a stress (force/length) where it is stress. Compression positive. Finite.
+    pub targets: [f64; 3],
+    /// The control boundary (engine step) from which the targets hold; 0: the next one.
+    pub at_step: u64,
+    /// Sequence number chosen by the sender; the answer's text carries it.
+    pub sequence: u64,
+    /// Control mode per component `[11, 22, 12]`: 0 = strain rate, 1 = stress
+    /// ([`ServoMode`]).
+    pub modes: [u8; 3],
+    /// Always zero.
+    pub _reserved: [u8; 5],
+}
+
+impl SetpointCommand {
+    /// Event code of the simulator's answer: the targets were applied at the step named in
+    /// the event's header.
+    pub const EVENT_APPLIED: u32 = 18;
+    /// Event code of the simulator's answer: refused (the text says why).
+    pub const EVENT_REFUSED: u32 = 19;
+
+    /// A set-point change to `modes` and `targets` at boundary `at_step` (0: the next one).
+    pub fn new(
+        header: Header,
+        modes: [ServoMode; 3],
+        targets: [f64; 3],
+        at_step: u64,
+        sequence: u64,
+    ) -> Self {
+        SetpointCommand {
+            header,
+            targets,
+            at_step,
+            sequence,
+            modes: modes.map(ServoMode::code),
+            _reserved: [0; 5],
+        }
+    }
+
+    /// The control modes.
+    pub fn modes(&self) -> Result<[ServoMode; 3], MsgError> {
+        servo_modes("SetpointCommand", &self.modes)
+    }
+
+    /// Checks the header, that the targets are finite, the modes and the reserved bytes.
+    pub fn validate(&self) -> Result<(), MsgError> {
+        let c = Check {
+            ty: "SetpointCommand",
+        };
+        self.header
+            .validate()
+            .map_err(|e| e.nested(c.ty, "header"))?;
+        c.finite_all("targets", &self.targets)?;
+        self.modes()?;
+        c.reserved("_reserved", &self._reserved)?;
+        Ok(())
+    }
+}
+
 // Layouts are part of the shared-memory protocol: any change must be deliberate.
 const _: () = {
     use std::mem::{align_of, size_of};
@@ -998,6 +1071,7 @@ const _: () = {
     assert!(size_of::<JobResult>() == 4136);
     assert!(size_of::<NodeState>() == 88);
     assert!(size_of::<Event>() == 288);
+    assert!(size_of::<SetpointCommand>() == 24 + 24 + 8 + 8 + 8);
     assert!(size_of::<LifecycleCommand>() == 112);
     assert!(align_of::<LifecycleCommand>() == 8);
     assert!(align_of::<CellState>() == 8);

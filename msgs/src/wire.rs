@@ -205,4 +205,7 @@ wire_struct! {
 
     /// `dem_msgs/msg/LifecycleCommand`.
     LifecycleCommand { header: Header, node_name: String, transition: u8, at_step: u64, sequence: u64 }
+
+    /// `dem_msgs/msg/SetpointCommand`.
+    SetpointCommand { header: Header, targets: [f64; 3], at_step: u64, sequence: u64, modes: [u8; 3] }
 }

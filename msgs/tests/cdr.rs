@@ -40,6 +40,7 @@ fn every_type_round_trips_with_fixed_values() {
     round_trip(&node_state());
     round_trip(&event());
     round_trip(&lifecycle_command());
+    round_trip(&setpoint_command());
 }
 
 #[test]
@@ -397,6 +398,7 @@ fn schema_driven_decoder_reads_every_type() {
     schema_decode::<_, wire::NodeState>(&node_state());
     schema_decode::<_, wire::Event>(&event());
     schema_decode::<_, wire::LifecycleCommand>(&lifecycle_command());
+    schema_decode::<_, wire::SetpointCommand>(&setpoint_command());
 }
 
 /// The serde twins decode with plain `cdr_encoding::from_bytes` exactly like `from_cdr`, so a
@@ -493,6 +495,7 @@ fn schema_text_contains_every_nested_definition() {
     check_schema::<NodeState>();
     check_schema::<Event>();
     check_schema::<LifecycleCommand>();
+    check_schema::<SetpointCommand>();
 
     let s = ParticleSnapshot::schema_text();
     let sep = "=".repeat(80);
@@ -504,7 +507,7 @@ fn schema_text_contains_every_nested_definition() {
 #[test]
 fn type_names_and_definitions_agree() {
     assert_eq!(CellState::TYPE_NAME, "dem_msgs/msg/CellState");
-    assert_eq!(DEFINITIONS.len(), 15);
+    assert_eq!(DEFINITIONS.len(), 16);
     assert_eq!(ServoInput::TYPE_NAME, "dem_msgs/msg/ServoInput");
     assert_eq!(
         ServoInput::definition(),

@@ -209,6 +209,35 @@ fn lifecycle_command_is_padding_free() {
 }
 
 #[test]
+fn setpoint_command_is_padding_free() {
+    let n = assert_padding_free!(SetpointCommand {
+        header,
+        targets,
+        at_step,
+        sequence,
+        modes,
+        _reserved,
+    });
+    assert_eq!(n, 72);
+}
+
+#[test]
+fn setpoint_command_refuses_bad_fields() {
+    let mut m = setpoint_command();
+    m.validate().unwrap();
+    m.targets[1] = f64::NAN;
+    let e = m.validate().unwrap_err().to_string();
+    assert!(e.contains("SetpointCommand.targets"), "{e}");
+    let mut m = setpoint_command();
+    m.modes[2] = 7;
+    let e = m.validate().unwrap_err().to_string();
+    assert!(e.contains("SetpointCommand.modes[2]"), "{e}");
+    let mut m = setpoint_command();
+    m._reserved[0] = 1;
+    assert!(m.validate().is_err());
+}
+
+#[test]
 fn iceoryx2_type_names_are_the_ros_type_names() {
     fn same<T: ZeroCopySend + RosMessage>() {
         // SAFETY: type_name only returns the literal given in #[type_name(...)].
@@ -228,6 +257,7 @@ fn iceoryx2_type_names_are_the_ros_type_names() {
     same::<NodeState>();
     same::<Event>();
     same::<LifecycleCommand>();
+    same::<SetpointCommand>();
 }
 
 // ---- validation ----

@@ -31,23 +31,23 @@ fn hex3(v: [f64; 3]) -> String {
         .join(",")
 }
 
-/// In-process reference: law `pi` (taking over the checkpoint's law state, as a servo that
-/// attaches does), replaced by a fresh `parrinello_rahman` at `swap_step`.
-fn reference(periods: u64, swap_step: u64, targets: Targets) -> (Vec<String>, String, [f64; 3]) {
-    // returns the trajectory lines, the final digest and the stress just before the swap
+/// In-process reference run from the fixture with `targets` and law `pi` (taking over the
+/// checkpoint's law state, as a servo that attaches does). Before each boundary is answered,
+/// `at_boundary(step, lab, law)` may change the targets or replace the law. Returns the
+/// trajectory lines and the final lab.
+fn reference_run(
+    periods: u64,
+    targets: Targets,
+    mut at_boundary: impl FnMut(u64, &mut Lab, &mut ServoLaw),
+) -> (Vec<String>, Lab) {
     let mut lab: Lab = checkpoint::load(&fixture(), LAB_CHECKPOINT).unwrap();
     lab.targets = targets;
     let mut current = law("pi");
     current.take_over_from(&lab.servo);
     let mut lines = Vec::new();
-    let mut last_stress = [0.0; 3];
     for _ in 0..periods {
-        if lab.sim.step == swap_step {
-            let mut next = law("parrinello_rahman");
-            next.take_over_from(&current);
-            current = next;
-        }
         let step = lab.sim.step;
+        at_boundary(step, &mut lab, &mut current);
         let mut rate = [0.0; 3];
         let stress = lab
             .control_step_with(|t, obs| {
@@ -55,11 +55,43 @@ fn reference(periods: u64, swap_step: u64, targets: Targets) -> (Vec<String>, St
                 Ok(rate)
             })
             .unwrap();
-        if lab.sim.step == swap_step {
-            last_stress = stress;
-        }
         lines.push(format!("{step},{},{}", hex3(stress), hex3(rate)));
     }
+    (lines, lab)
+}
+
+/// The stress of the trajectory line of `step`.
+fn stress_at(lines: &[String], step: u64) -> [f64; 3] {
+    let line = lines
+        .iter()
+        .find(|l| l.starts_with(&format!("{step},")))
+        .expect("a line for the step");
+    let f: Vec<f64> = line
+        .split(',')
+        .skip(1)
+        .take(3)
+        .map(|h| f64::from_bits(u64::from_str_radix(h, 16).unwrap()))
+        .collect();
+    [f[0], f[1], f[2]]
+}
+
+/// In-process reference: law `pi`, replaced by a fresh `parrinello_rahman` at `swap_step`.
+fn reference(periods: u64, swap_step: u64, targets: Targets) -> (Vec<String>, String, [f64; 3]) {
+    // returns the trajectory lines, the final digest and the stress just before the swap
+    let (lines, lab) = reference_run(periods, targets, |step, _, current| {
+        if step == swap_step {
+            let mut next = law("parrinello_rahman");
+            next.take_over_from(current);
+            *current = next;
+        }
+    });
+    // the stress measured at the start of the last period before the swap
+    let before = lines
+        .iter()
+        .position(|l| l.starts_with(&format!("{swap_step},")))
+        .and_then(|k| k.checked_sub(1))
+        .map(|k| lines[k].split(',').next().unwrap().parse::<u64>().unwrap());
+    let last_stress = before.map_or([0.0; 3], |step| stress_at(&lines, step));
     (lines, checkpoint::digest(&lab.sim), last_stress)
 }
 
@@ -343,28 +375,14 @@ fn a_gain_change_at_a_named_step_is_logged_and_reproducible() {
         "{events:?}"
     );
     // in process: the same law retuned at the swap step, keeping its integral
-    let mut ref_lab: Lab = checkpoint::load(&fixture(), LAB_CHECKPOINT).unwrap();
-    ref_lab.targets = targets;
-    let mut current = law("pi");
-    current.take_over_from(&ref_lab.servo);
-    let mut expected = Vec::new();
-    for _ in 0..periods {
-        if ref_lab.sim.step == swap_step {
+    let (expected, ref_lab) = reference_run(periods, targets, |step, _, current| {
+        if step == swap_step {
             let mut next = ServoLaw::by_name("pi", stiffer, RELAX).unwrap();
             next.set_max_rate(MAX_RATE);
-            assert!(next.take_over_from(&current), "pi takes over pi");
-            current = next;
+            assert!(next.take_over_from(current), "pi takes over pi");
+            *current = next;
         }
-        let step = ref_lab.sim.step;
-        let mut rate = [0.0; 3];
-        let stress = ref_lab
-            .control_step_with(|t, obs| {
-                rate = current.command(t, obs);
-                Ok(rate)
-            })
-            .unwrap();
-        expected.push(format!("{step},{},{}", hex3(stress), hex3(rate)));
-    }
+    });
     let got: Vec<String> = std::fs::read_to_string(&traj)
         .unwrap()
         .lines()
@@ -376,5 +394,123 @@ fn a_gain_change_at_a_named_step_is_logged_and_reproducible() {
         summary["digest"].as_str().unwrap(),
         checkpoint::digest(&ref_lab.sim)
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Targets changed while running: `SetpointCommand`s on `/dem/<run>/setpoint` change the
+/// lateral stress target at a named boundary. The step is recorded, a late and an invalid
+/// command are refused with the reason, and the trajectory equals an in-process run that
+/// changes the targets at the same step.
+#[test]
+fn a_setpoint_change_at_a_named_step_is_applied_and_reproducible() {
+    use dem_msgs::{Header, ServoMode, SetpointCommand};
+    use iceoryx2::service::port_factory::PortFactory as _;
+    let run = format!("setpoint_{}", std::process::id());
+    let lab: Lab = checkpoint::load(&fixture(), LAB_CHECKPOINT).unwrap();
+    let (start, period) = (lab.sim.step, lab.control_period);
+    let periods = 6000u64;
+    let change_step = start + 4000 * period;
+    let t0 = lab.scale.time_unit();
+    let axial = 1e-3 / t0;
+    let targets = Targets::biaxial(1.0, axial);
+    let changed = Targets::biaxial(1.1, axial);
+    let dir = std::env::temp_dir().join(&run);
+    std::fs::create_dir_all(&dir).unwrap();
+    let traj = dir.join("trajectory.csv");
+    let node = dem_bus::ports::node(&format!("tool_{run}")).unwrap();
+    let service =
+        dem_bus::ports::pubsub::<SetpointCommand>(&node, &run, dem_msgs::topics::SETPOINT).unwrap();
+    let publisher = service.publisher_builder().create().unwrap();
+    let targets_arg = format!("stress:1,rate:{axial},stress:0");
+    let (m, r, x) = (MODULUS.to_string(), RELAX.to_string(), MAX_RATE.to_string());
+    let sim = Child::spawn(
+        &node_binary("dem-sim"),
+        &[
+            "--run",
+            &run,
+            "--checkpoint",
+            fixture().to_str().unwrap(),
+            "--targets",
+            &targets_arg,
+            "--periods",
+            &periods.to_string(),
+            "--trajectory",
+            traj.to_str().unwrap(),
+            "--compose-servo",
+            "--servo-modulus",
+            &m,
+            "--servo-relax-time",
+            &r,
+            "--servo-max-rate",
+            &x,
+        ],
+    );
+    let t = std::time::Instant::now();
+    while service.dynamic_config().number_of_subscribers() == 0 {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "dem-sim never subscribed"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let modes = [ServoMode::Stress, ServoMode::StrainRate, ServoMode::Stress];
+    let header = Header::now(0, 0.0);
+    let good = SetpointCommand::new(header, modes, [1.1, axial, 0.0], change_step, 1);
+    let late = SetpointCommand::new(header, modes, [2.0, axial, 0.0], 1, 2);
+    let mut invalid = SetpointCommand::new(header, modes, [1.0, axial, 0.0], 0, 3);
+    invalid.modes[0] = 9;
+    for c in [good, late, invalid] {
+        publisher.send_copy(c).unwrap();
+    }
+    let (ok, out) = sim.finish(Duration::from_secs(120));
+    assert!(ok, "dem-sim failed: {out}");
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    let log: Vec<&str> = summary["setpoints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|a| a.as_str())
+        .collect();
+    assert_eq!(log.len(), 3, "{log:?}");
+    assert!(
+        log.iter()
+            .any(|a| a.starts_with("Applied { sequence: 1, step: ")
+                && a.contains(&format!("step: {change_step},"))),
+        "{log:?}"
+    );
+    assert!(
+        log.iter()
+            .any(|a| a.contains("sequence: 2") && a.contains("too late")),
+        "{log:?}"
+    );
+    assert!(
+        log.iter()
+            .any(|a| a.contains("sequence: 3") && a.contains("modes[0]")),
+        "{log:?}"
+    );
+    // in process: the targets change at the same boundary
+    let (expected, _) = reference_run(periods, targets, |step, lab, _| {
+        if step == change_step {
+            lab.targets = changed;
+        }
+    });
+    let got: Vec<String> = std::fs::read_to_string(&traj)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(String::from)
+        .collect();
+    assert_eq!(got, expected, "trajectory with the set-point change");
+    // the lateral stress follows the new target
+    let last_step: u64 = got
+        .last()
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let s11 = stress_at(&got, last_step)[0];
+    assert!((s11 - 1.1).abs() < 0.05, "sigma11 = {s11} after the change");
     let _ = std::fs::remove_dir_all(&dir);
 }

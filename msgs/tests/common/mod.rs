@@ -174,6 +174,16 @@ pub fn lifecycle_command() -> LifecycleCommand {
     .unwrap()
 }
 
+pub fn setpoint_command() -> SetpointCommand {
+    SetpointCommand::new(
+        header(),
+        [ServoMode::Stress, ServoMode::StrainRate, ServoMode::Stress],
+        [1.25, -3.5e-5, 0.0],
+        4_000_060_017,
+        9,
+    )
+}
+
 // ---- strategies of valid messages ----
 
 pub fn finite() -> impl Strategy<Value = f64> {

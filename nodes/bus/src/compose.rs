@@ -160,6 +160,25 @@ impl ServoLink {
         }
     }
 
+    /// Publishes an event through the lock step's event publisher; `false` for a composed
+    /// servo, which has none (the caller publishes it).
+    pub fn event(
+        &mut self,
+        severity: dem_msgs::Severity,
+        code: u32,
+        step: u64,
+        time: f64,
+        text: &str,
+    ) -> bool {
+        match self {
+            ServoLink::Bus(end) => {
+                end.event(severity, code, step, time, text);
+                true
+            }
+            ServoLink::Composed(_) => false,
+        }
+    }
+
     /// Whether the law runs in this process.
     pub fn is_composed(&self) -> bool {
         matches!(self, ServoLink::Composed(_))

@@ -2,7 +2,7 @@
 //! float is copied, never recomputed, so a trajectory over the bus is bit-identical to one in
 //! a single process.
 
-use anyhow::{Result, anyhow};
+use anyhow::{Context, Result, anyhow};
 use dem_msgs::{Header, ServoCommand, ServoInput, ServoMode};
 use dem_servo::{ComponentMode, Observation, ServoLaw, Targets};
 
@@ -87,4 +87,34 @@ pub fn command_for(law: &mut ServoLaw, input: &ServoInput) -> Result<ServoComman
     cmd.validate()
         .map_err(|e| anyhow!("the law produced an invalid command: {e}"))?;
     Ok(cmd)
+}
+
+/// Targets from the command-line form `mode:value,mode:value,mode:value` (components 11, 22,
+/// 12; mode `stress` (force/length) or `rate` (strain rate, 1/time), compression positive).
+/// Errors name the entry and the allowed forms.
+pub fn parse_targets(text: &str) -> Result<Targets> {
+    let parts: Vec<&str> = text.split(',').collect();
+    if parts.len() != 3 {
+        anyhow::bail!("--targets `{text}`: needs three `mode:value` entries (11, 22, 12)");
+    }
+    let mut t = Targets::default();
+    for (k, p) in parts.iter().enumerate() {
+        let (mode, value) = p.split_once(':').with_context(|| {
+            format!("--targets entry `{p}`: expected `stress:VALUE` or `rate:VALUE`")
+        })?;
+        let v: f64 = value
+            .parse()
+            .with_context(|| format!("--targets entry `{p}`: `{value}` is not a number"))?;
+        if !v.is_finite() {
+            anyhow::bail!("--targets entry `{p}`: value must be finite");
+        }
+        t.modes[k] = match mode {
+            "stress" => ComponentMode::Stress(v),
+            "rate" => ComponentMode::StrainRate(v),
+            other => {
+                anyhow::bail!("--targets entry `{p}`: mode `{other}`, allowed `stress` or `rate`")
+            }
+        };
+    }
+    Ok(t)
 }

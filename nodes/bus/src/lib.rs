@@ -8,6 +8,7 @@
 //!   servo law's state handed over;
 //! * [`compose`]: the servo law in the simulator's process (composition mode), answering
 //!   exactly as a servo process does;
+//! * [`setpoint`]: set-point changes of a running stage at a named boundary;
 //! * [`convert`]: the exact, lossless mapping between the engine's types and the messages.
 //!
 //! The engine (`dem-sim`) and the laws (`dem-servo`) know nothing of this crate.
@@ -21,6 +22,7 @@ pub mod lockstep;
 pub use dem_ports as ports;
 /// Ending a node with its parent process (`dem_ports::parent`).
 pub use dem_ports::parent;
+pub mod setpoint;
 pub mod snapshot;
 pub mod state;
 

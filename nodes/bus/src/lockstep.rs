@@ -178,7 +178,8 @@ impl SimEnd {
         self.cmd_service.dynamic_config().number_of_publishers()
     }
 
-    fn event(&mut self, severity: Severity, code: u32, step: u64, time: f64, text: &str) {
+    /// Publishes an event of the run on `/dem/<run>/events` (best effort).
+    pub fn event(&mut self, severity: Severity, code: u32, step: u64, time: f64, text: &str) {
         // events are best effort: a full or vanished subscriber must not stop the run
         if let Ok(e) = Event::new(Header::now(step, time), severity, code, text) {
             let _ = self.events.send_copy(e);

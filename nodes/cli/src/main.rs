@@ -164,6 +164,9 @@ enum ServoCmd {
     Swap(servo::SwapArgs),
     /// Send a lifecycle transition (deactivate_at_step, shutdown) to a servo.
     Lifecycle(servo::LifecycleArgs),
+    /// Change the targets of the running stage at a control boundary (a `SetpointCommand`)
+    /// and wait for the simulator's answer.
+    Setpoint(servo::SetpointArgs),
 }
 
 fn duration(s: f64, what: &str) -> Result<Duration> {
@@ -273,6 +276,7 @@ fn run(cli: Cli) -> Result<i32> {
         Cmd::Servo { cmd } => match cmd {
             ServoCmd::Swap(a) => servo::swap(&a),
             ServoCmd::Lifecycle(a) => servo::lifecycle(&a).map(|()| 0),
+            ServoCmd::Setpoint(a) => servo::setpoint(&a).map(|()| 0),
         },
         Cmd::Replay { args } => delegate("dem-replay", &args).map_err(|e| anyhow!(e)),
         Cmd::Record { args } => delegate("dem-recorder", &args).map_err(|e| anyhow!(e)),

@@ -23,7 +23,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use dem_bus::ports::{self, Svc};
-use dem_msgs::{Event, Header, LifecycleCommand, LifecycleTransition, ServoInput, topics};
+use dem_msgs::{
+    Event, Header, LifecycleCommand, LifecycleTransition, ServoInput, SetpointCommand, topics,
+};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
@@ -90,6 +92,100 @@ pub struct LifecycleArgs {
     /// How long to wait for the answer, seconds.
     #[arg(long, default_value_t = 5.0)]
     pub timeout_s: f64,
+}
+
+/// What the command line gives `dem servo setpoint`.
+#[derive(Debug, clap::Args)]
+pub struct SetpointArgs {
+    /// Run id of the simulation.
+    #[arg(long)]
+    pub run: String,
+    /// New targets `mode:value` for 11, 22, 12; mode `stress` (force/length) or `rate`
+    /// (strain rate, 1/time), compression positive. E.g. `stress:1.1,rate:1e-4,stress:0`.
+    #[arg(long)]
+    pub targets: String,
+    /// The control boundary (engine step) from which they hold; default: the next one.
+    #[arg(long)]
+    pub at_step: Option<u64>,
+    /// How long to wait for the simulator's answer, seconds (a set-point for a later
+    /// boundary is answered when that boundary comes).
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout_s: f64,
+}
+
+/// `dem servo setpoint`: sends one `SetpointCommand` and waits for the simulator's answer
+/// (applied at a step, or refused with the reason).
+pub fn setpoint(a: &SetpointArgs) -> Result<()> {
+    dem_msgs::validate_token("run id", &a.run).map_err(|e| anyhow!("--run {}: {e}", a.run))?;
+    let targets = dem_bus::convert::parse_targets(&a.targets).context("--targets")?;
+    let timeout = secs(a.timeout_s, "--timeout-s")?;
+    let stop = stop_flag()?;
+    graph::quiet_logs();
+    let node = ports::node("dem_servo_setpoint")?;
+    let events = ports::pubsub::<Event>(&node, &a.run, topics::EVENTS)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow!("subscribing to the events of run `{}`: {e:?}", a.run))?;
+    let service = ports::pubsub::<SetpointCommand>(&node, &a.run, topics::SETPOINT)?;
+    if service.dynamic_config().number_of_subscribers() == 0 {
+        bail!(
+            "no simulator of run `{}` listens on {}",
+            a.run,
+            dem_msgs::topic(&a.run, topics::SETPOINT)?
+        );
+    }
+    let publisher = service
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow!("publishing on setpoint of run `{}`: {e:?}", a.run))?;
+    let (modes, values) = dem_bus::convert::targets_to_wire(&targets);
+    let seq = sequence();
+    let cmd = SetpointCommand::new(
+        Header::now(0, 0.0),
+        modes,
+        values,
+        a.at_step.unwrap_or(0),
+        seq,
+    );
+    cmd.validate().map_err(|e| anyhow!("--targets: {e}"))?;
+    // sent once: a repeat would be a second change
+    publisher
+        .send_copy(cmd)
+        .map_err(|e| anyhow!("sending the set-point: {e:?}"))?;
+    let head = format!("setpoint {seq} ");
+    let start = Instant::now();
+    loop {
+        while let Some(sample) = events
+            .receive()
+            .map_err(|e| anyhow!("receiving events: {e:?}"))?
+        {
+            let e = *sample;
+            drop(sample);
+            let Ok(text) = e.text() else { continue };
+            if !text.starts_with(&head) {
+                continue;
+            }
+            if e.code == SetpointCommand::EVENT_APPLIED {
+                println!("{text}");
+                return Ok(());
+            }
+            if e.code == SetpointCommand::EVENT_REFUSED {
+                bail!("{text}");
+            }
+        }
+        if start.elapsed() >= timeout {
+            bail!(
+                "the simulator of run `{}` did not answer set-point {seq} within {:.1} s (it \
+                 reads set-points only at the control boundaries of a running stage)",
+                a.run,
+                timeout.as_secs_f64()
+            );
+        }
+        if stop.load(Ordering::Relaxed) {
+            bail!("interrupted while waiting for the simulator's answer");
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
 }
 
 fn secs(s: f64, what: &str) -> Result<Duration> {

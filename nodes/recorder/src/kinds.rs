@@ -13,7 +13,8 @@ use std::fmt::Debug;
 
 use dem_msgs::{
     CellState, ContactSnapshot, Event, JobProgress, JobRequest, JobResult, LifecycleCommand,
-    MsgError, NodeState, ParticleSnapshot, RosMessage, ServoCommand, ServoInput, topics,
+    MsgError, NodeState, ParticleSnapshot, RosMessage, ServoCommand, ServoInput, SetpointCommand,
+    topics,
 };
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -47,6 +48,7 @@ pub enum AnyMessage {
     JobProgress(JobProgress),
     JobResult(JobResult),
     LifecycleCommand(LifecycleCommand),
+    SetpointCommand(SetpointCommand),
     /// A particle snapshot (a `[ParticleRecord]` slice on iceoryx2).
     ParticleSnapshot(ParticleSnapshot),
     /// A contact snapshot (a `[ContactRecord]` slice on iceoryx2).
@@ -93,6 +95,10 @@ macro_rules! with_fixed_kind {
             }
             $crate::Kind::LifecycleCommand => {
                 type $t = ::dem_msgs::LifecycleCommand;
+                $body
+            }
+            $crate::Kind::SetpointCommand => {
+                type $t = ::dem_msgs::SetpointCommand;
                 $body
             }
         }
@@ -192,6 +198,7 @@ kinds! {
     JobProgress => topics::JOB_PROGRESS, stamp: |m| m.header.stamp_ns;
     JobResult => topics::JOB_RESULT, stamp: |m| m.header.stamp_ns;
     LifecycleCommand => topics::SERVO_LIFECYCLE, stamp: |m| m.header.stamp_ns;
+    SetpointCommand => topics::SETPOINT, stamp: |m| m.header.stamp_ns;
 }
 
 /// The slice (snapshot) message types.
@@ -246,6 +253,7 @@ pub const DEFAULT_TOPICS: &[&str] = &[
     topics::JOB_PROGRESS,
     topics::JOB_RESULT,
     topics::SERVO_LIFECYCLE,
+    topics::SETPOINT,
 ];
 
 impl AnyMessage {
@@ -261,6 +269,7 @@ impl AnyMessage {
             AnyMessage::JobProgress(_) => JobProgress::TYPE_NAME,
             AnyMessage::JobResult(_) => JobResult::TYPE_NAME,
             AnyMessage::LifecycleCommand(_) => LifecycleCommand::TYPE_NAME,
+            AnyMessage::SetpointCommand(_) => SetpointCommand::TYPE_NAME,
             AnyMessage::ParticleSnapshot(_) => ParticleSnapshot::TYPE_NAME,
             AnyMessage::ContactSnapshot(_) => ContactSnapshot::TYPE_NAME,
         }
@@ -298,6 +307,7 @@ impl AnyMessage {
             AnyMessage::JobProgress(m) => m.to_cdr(),
             AnyMessage::JobResult(m) => m.to_cdr(),
             AnyMessage::LifecycleCommand(m) => m.to_cdr(),
+            AnyMessage::SetpointCommand(m) => m.to_cdr(),
             AnyMessage::ParticleSnapshot(m) => m.to_cdr(),
             AnyMessage::ContactSnapshot(m) => m.to_cdr(),
         }

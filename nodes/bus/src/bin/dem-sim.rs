@@ -26,7 +26,7 @@ use dem_bus::lockstep::{LockstepConfig, SimEnd};
 use dem_bus::ports::Svc;
 use dem_bus::state::NetworkDiagnostics;
 use dem_msgs::{Header, JobStatus};
-use dem_servo::{ComponentMode, Targets};
+use dem_servo::Targets;
 use dem_sim::checkpoint;
 use dem_sim::programme::{LAB_CHECKPOINT, Lab};
 use iceoryx2::port::publisher::Publisher;
@@ -100,31 +100,6 @@ struct Args {
     servo_max_rate: Option<f64>,
 }
 
-fn parse_targets(text: &str) -> Result<Targets> {
-    let parts: Vec<&str> = text.split(',').collect();
-    if parts.len() != 3 {
-        bail!("--targets `{text}`: needs three `mode:value` entries (11, 22, 12)");
-    }
-    let mut t = Targets::default();
-    for (k, p) in parts.iter().enumerate() {
-        let (mode, value) = p.split_once(':').with_context(|| {
-            format!("--targets entry `{p}`: expected `stress:VALUE` or `rate:VALUE`")
-        })?;
-        let v: f64 = value
-            .parse()
-            .with_context(|| format!("--targets entry `{p}`: `{value}` is not a number"))?;
-        if !v.is_finite() {
-            bail!("--targets entry `{p}`: value must be finite");
-        }
-        t.modes[k] = match mode {
-            "stress" => ComponentMode::Stress(v),
-            "rate" => ComponentMode::StrainRate(v),
-            other => bail!("--targets entry `{p}`: mode `{other}`, allowed `stress` or `rate`"),
-        };
-    }
-    Ok(t)
-}
-
 fn hex3(v: [f64; 3]) -> String {
     v.iter()
         .map(|x| format!("{:016x}", x.to_bits()))
@@ -152,6 +127,10 @@ struct Stage {
     snapshot_every: u64,
     /// Periodic snapshots sent so far.
     snapshots_sent: u64,
+    /// Set-point changes of the running stage (`/dem/<run>/setpoint`).
+    setpoints: dem_bus::setpoint::Setpoints,
+    /// The event publisher of a composed simulator (over the lock step, its link's is used).
+    own_events: Option<Publisher<Svc, dem_msgs::Event, ()>>,
     /// Progress of the job being served (`JobProgress` on `job_progress`).
     progress_pub: Publisher<Svc, dem_msgs::JobProgress, ()>,
     /// The job being served, if any: its stage reports progress.
@@ -189,6 +168,7 @@ impl Stage {
                 interrupted = true;
                 break;
             }
+            self.apply_setpoints(lab, true, "stage")?;
             let mut rate = [0.0; 3];
             let step = lab.sim.step;
             let link = &mut self.link;
@@ -238,11 +218,55 @@ impl Stage {
                 break;
             }
         }
+        let dropped = self.setpoints.drop_pending("the stage ended");
+        self.answer_setpoints(lab, &dropped);
         Ok(StageEnd {
             done,
             interrupted,
             ratio_reached,
         })
+    }
+
+    /// Reads the set-point commands at the boundary `lab` is at and applies the due ones to
+    /// its targets when the stage takes set-points (`accepting`), else refuses them.
+    fn apply_setpoints(&mut self, lab: &mut Lab, accepting: bool, stage: &str) -> Result<()> {
+        let answers =
+            self.setpoints
+                .at_boundary(lab.sim.step, accepting, stage, &mut lab.targets)?;
+        self.answer_setpoints(lab, &answers);
+        Ok(())
+    }
+
+    /// Logs and publishes the answers to set-point commands (best effort).
+    fn answer_setpoints(&mut self, lab: &Lab, answers: &[dem_bus::setpoint::SetpointAnswer]) {
+        use dem_bus::setpoint::SetpointAnswer;
+        use dem_msgs::{SetpointCommand, Severity};
+        for a in answers {
+            let (severity, code, text) = match a {
+                SetpointAnswer::Applied {
+                    sequence,
+                    step,
+                    targets,
+                } => (
+                    Severity::Info,
+                    SetpointCommand::EVENT_APPLIED,
+                    format!("setpoint {sequence} applied at step {step}: {targets:?}"),
+                ),
+                SetpointAnswer::Refused { sequence, reason } => (
+                    Severity::Warn,
+                    SetpointCommand::EVENT_REFUSED,
+                    format!("setpoint {sequence} refused: {reason}"),
+                ),
+            };
+            eprintln!("dem-sim: {text}");
+            let (step, time) = (lab.sim.step, lab.sim.time);
+            if !self.link.event(severity, code, step, time, &text)
+                && let Some(p) = &self.own_events
+                && let Ok(e) = dem_msgs::Event::new(Header::now(step, time), severity, code, &text)
+            {
+                let _ = p.send_copy(e);
+            }
+        }
     }
 
     /// Publishes the progress of `job` (best effort: monitoring must not stop the run).
@@ -320,7 +344,7 @@ fn main() -> Result<()> {
         None => None,
     };
     if let (Some(t), Some(l)) = (&args.targets, lab.as_mut()) {
-        l.targets = parse_targets(t)?;
+        l.targets = dem_bus::convert::parse_targets(t).context("--targets")?;
     }
     let cfg = LockstepConfig {
         spin: Duration::from_micros(args.spin_us),
@@ -372,6 +396,21 @@ fn main() -> Result<()> {
     .publisher_builder()
     .create()
     .context("creating the job_progress publisher")?;
+    // a composed simulator has no lock step whose event publisher it could use
+    let own_events = if link.is_composed() {
+        Some(
+            dem_bus::ports::pubsub::<dem_msgs::Event>(
+                &state_node,
+                &args.run,
+                dem_msgs::topics::EVENTS,
+            )?
+            .publisher_builder()
+            .create()
+            .context("creating the events publisher")?,
+        )
+    } else {
+        None
+    };
     let mut stage = Stage {
         progress_pub,
         current_job: None,
@@ -385,6 +424,8 @@ fn main() -> Result<()> {
         snapshots: None,
         snapshot_every: args.snapshot_every,
         snapshots_sent: 0,
+        setpoints: dem_bus::setpoint::Setpoints::new(&state_node, &args.run)?,
+        own_events,
     };
     if args.snapshot_every > 0 {
         // sized for the checkpoint if there is one; the slices grow by powers of two
@@ -437,6 +478,7 @@ fn one_stage(args: &Args, stage: &mut Stage, mut lab: Lab, periods: u64) -> Resu
         "events": stage.link.events().iter().map(|e| format!("{e:?}")).collect::<Vec<_>>(),
         "composed_servo": stage.link.is_composed(),
         "snapshots_published": stage.snapshots_sent,
+        "setpoints": stage.setpoints.log.iter().map(|a| format!("{a:?}")).collect::<Vec<_>>(),
         "last_law": stage.link.last_law().map(|(l, _)| l.clone()),
     });
     println!("{summary}");
@@ -492,6 +534,13 @@ impl dem_sim::programme::Controller for LinkCtl<'_> {
 
     fn after_period(&mut self, lab: &mut Lab) -> dem_sim::SimResult<()> {
         self.periods += 1;
+        let step = lab.sim.step;
+        self.stage
+            .apply_setpoints(lab, false, self.label)
+            .map_err(|e| dem_sim::SimError::Interrupted {
+                step,
+                reason: format!("{e:#}"),
+            })?;
         if let Some((law, state)) = self.stage.link.last_law()
             && law == lab.servo.name()
         {
