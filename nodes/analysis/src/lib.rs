@@ -17,6 +17,8 @@
 //!   ([`write_outputs`]: `summary.json`, `probes_analysis.csv`, figures, `report.md`).
 //! - [`figures`]: the paper's figures as SVG (plotters) and PNG (resvg, embedded font).
 //! - [`report`]: the Markdown report.
+//! - [`rigidity`]: where the stiffness matrix becomes singular: a sweep of `K_T / K_N` or of
+//!   the fraction of contacts removed, with floppy modes, lowest eigenvalues and moduli.
 //!
 //! Conventions: lengths in the mean diameter d, forces per unit length of disk, stresses and
 //! stiffnesses C in force/length. Stress and strain are **compression positive**, components
@@ -37,6 +39,7 @@ pub mod live;
 pub mod network;
 pub mod plastic;
 pub mod report;
+pub mod rigidity;
 pub mod run;
 pub mod sources;
 pub mod stiffness;
@@ -53,6 +56,6 @@ pub use run::{
     analyse_run, analyse_run_with, analyse_with, write_outputs,
 };
 pub use stiffness::{
-    Assembly, FloppyMode, FloppyPolicy, GeometricEffect, Rattlers, Stiffness, StiffnessOptions,
-    find_rattlers, geometric_effect, stiffness, stiffness_dense,
+    Assembly, FloppyMode, FloppyPolicy, GeometricEffect, LowestEigenvalues, Rattlers, Stiffness,
+    StiffnessOptions, find_rattlers, geometric_effect, stiffness, stiffness_dense,
 };

@@ -58,7 +58,8 @@ pub struct NetworkSnapshot {
     /// Normal contact stiffness `K_N`, force/length per length of overlap, > 0.
     pub kn: f64,
     /// Tangential contact stiffness `K_T`, force/length per length of tangential
-    /// displacement, > 0.
+    /// displacement, >= 0. `K_T = 0` is a frictionless contact law: no contact resists a
+    /// rotation, so every non-rattler's rotation is a floppy mode.
     pub kt: f64,
     /// Coulomb friction coefficient, dimensionless, >= 0 (reported only).
     pub mu: f64,
@@ -115,7 +116,7 @@ impl NetworkSnapshot {
         h11 * h22 - h12 * h21
     }
 
-    /// Checks the snapshot: every float finite, `det H > 0`, `kn > 0`, `kt > 0`, `mu >= 0`,
+    /// Checks the snapshot: every float finite, `det H > 0`, `kn > 0`, `kt >= 0`, `mu >= 0`,
     /// radii > 0, contacts naming existing particles, non-zero branches, `normal_force >= 0`,
     /// and no contact of a disk with itself without an image shift. The error names the
     /// record, e.g. `contacts[17].j = 900: no such particle (400 particles, allowed 0..=399)`.
@@ -132,7 +133,10 @@ impl NetworkSnapshot {
             ));
         }
         positive("kn", self.kn)?;
-        positive("kt", self.kt)?;
+        finite("kt", self.kt)?;
+        if self.kt < 0.0 {
+            return Err(AnalysisError::invalid("kt", self.kt, "must be >= 0"));
+        }
         finite("mu", self.mu)?;
         if self.mu < 0.0 {
             return Err(AnalysisError::invalid("mu", self.mu, "must be >= 0"));

@@ -52,6 +52,11 @@
 //! floppy directions are projected out and C is the exact condensation over the rest; with
 //! [`FloppyPolicy::Error`] an [`AnalysisError::FloppyModes`] is returned. Either way the modes
 //! are reported, never a NaN C.
+//!
+//! A DOF that no contact constrains at all (a zero row of `K_uu`: every disk's rotation when
+//! `K_T = 0`, a frictionless contact law) is an exact floppy mode of its own (eigenvalue 0,
+//! one disk); it is taken out before the factorisation. The lowest generalised eigenvalues
+//! found are reported in [`Stiffness::lowest_eigenvalues`].
 
 use faer::Side;
 use faer::prelude::Solve;
@@ -61,6 +66,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::AnalysisError;
 use crate::network::NetworkSnapshot;
+
+mod free_dofs;
+use free_dofs::Reduced;
 
 /// What to do when the network has floppy modes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -119,6 +127,19 @@ pub struct FloppyMode {
     pub rotational_fraction: f64,
 }
 
+/// The smallest generalised eigenvalues `lambda` of `K_uu z = lambda D z` (`D = diag K_uu`),
+/// dimensionless. From the sparse path they are Ritz values of the subspace iteration (upper
+/// bounds, accurate for the lowest); from the dense path they are exact. An unconstrained DOF
+/// (a disk's rotation when `K_T = 0`) has `lambda = 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct LowestEigenvalues {
+    /// The smallest eigenvalue, floppy modes included (`None` without particle DOFs).
+    pub smallest: Option<f64>,
+    /// The smallest eigenvalue above the floppy tolerance: the softest non-floppy mode
+    /// (`None` when every DOF is floppy or none was resolved).
+    pub smallest_rigid: Option<f64>,
+}
+
 /// The condensed macroscopic stiffness of a network. See the module documentation for the
 /// conventions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -143,6 +164,12 @@ pub struct Stiffness {
     pub dofs: usize,
     /// The floppy modes found (empty for a rigid network).
     pub floppy_modes: Vec<FloppyMode>,
+    /// The lowest generalised eigenvalues `z^T K_uu z / z^T D z` (dimensionless,
+    /// `D = diag K_uu`) of the particle block: the smallest of all (a floppy mode's when there
+    /// is one) and the smallest above `floppy_tolerance` (the softest mode of the rigid part;
+    /// its ratio to 1 is a condition estimate of the Jacobi-scaled `K_uu`).
+    #[serde(default)]
+    pub lowest_eigenvalues: LowestEigenvalues,
     /// Whether the geometric pre-stress term is included.
     pub geometric: bool,
     /// Cell area `det H`, length^2.
@@ -428,6 +455,7 @@ impl Assembly {
         net: &NetworkSnapshot,
         kstar: [[f64; 3]; 3],
         floppy_modes: Vec<FloppyMode>,
+        lowest_eigenvalues: LowestEigenvalues,
         opts: &StiffnessOptions,
     ) -> Result<Stiffness, AnalysisError> {
         if !floppy_modes.is_empty() && opts.floppy == FloppyPolicy::Error {
@@ -483,6 +511,7 @@ impl Assembly {
             fixed_particle: self.fixed_particle,
             dofs: self.n,
             floppy_modes,
+            lowest_eigenvalues,
             geometric: self.geometric,
             area,
         })
@@ -529,23 +558,33 @@ pub fn stiffness(
     net.validate()?;
     check_options(opts)?;
     let asm = Assembly::new(net, opts)?;
-    let n = asm.n;
-    if n == 0 {
+    if asm.n == 0 {
         let kee = asm.kee;
-        return asm.finish(net, kee, Vec::new(), opts);
+        return asm.finish(net, kee, Vec::new(), LowestEigenvalues::default(), opts);
     }
-    let d = asm.diagonal();
+    let all_d = asm.diagonal();
+    let all_owners = asm.dof_owners();
+    let sys = Reduced::new(&asm, &all_d, &all_owners);
+    let (n, d, owners) = (sys.n, &sys.d, &sys.owners);
     if let Some(k) = d.iter().position(|&v| v.is_nan() || v <= 0.0) {
-        let owners = asm.dof_owners();
         return Err(AnalysisError::Indefinite {
             detail: format!(
-                "diagonal entry {} of particle {} component {} is {}",
-                k, owners[k].0, owners[k].1, d[k]
+                "diagonal entry of particle {} component {} is {}",
+                owners[k].0, owners[k].1, d[k]
             ),
         });
     }
-    let kuu = to_faer(n, &asm.kuu_upper, None)?;
-    let m = to_faer(n, &asm.kuu_upper, Some((opts.regularisation, &d)))?;
+    let mut floppy_modes = sys.free_modes();
+    let mut lowest = LowestEigenvalues {
+        smallest: (!sys.free.is_empty()).then_some(0.0),
+        smallest_rigid: None,
+    };
+    if n == 0 {
+        let kee = asm.kee;
+        return asm.finish(net, kee, floppy_modes, lowest, opts);
+    }
+    let kuu = to_faer(n, &sys.kuu_upper, None)?;
+    let m = to_faer(n, &sys.kuu_upper, Some((opts.regularisation, d)))?;
     let llt = m.sp_cholesky(Side::Upper).map_err(|e| match e {
         faer::sparse::linalg::LltError::Numeric(e) => AnalysisError::Indefinite {
             detail: format!("Cholesky of K_uu + delta D failed: {e:?}"),
@@ -555,15 +594,18 @@ pub fn stiffness(
     let solve = |x: &mut Mat<f64>| llt.solve_in_place(x.as_mut());
 
     // Floppy modes: subspace inverse iteration for the smallest eigenpairs of K z = l D z.
-    let owners = asm.dof_owners();
     let mut block = n.min(8);
     let (zs, lambdas) = loop {
-        let (zs, lambdas) = smallest_modes(&kuu, &d, block, &solve);
+        let (zs, lambdas) = smallest_modes(&kuu, d, block, &solve);
         let floppy = lambdas
             .iter()
             .filter(|&&l| l < opts.floppy_tolerance)
             .count();
         if floppy < block || block == n {
+            if lowest.smallest.is_none() {
+                lowest.smallest = lambdas.first().copied();
+            }
+            lowest.smallest_rigid = lambdas.get(floppy).copied();
             let keep: Vec<usize> = (0..block)
                 .filter(|&k| lambdas[k] < opts.floppy_tolerance)
                 .collect();
@@ -574,23 +616,23 @@ pub fn stiffness(
         }
         if block >= 512 {
             return Err(AnalysisError::FloppyModes {
-                count: floppy,
+                count: floppy + sys.free.len(),
                 particles: Vec::new(),
             });
         }
         block = (2 * block).min(n);
     };
-    let floppy_modes: Vec<FloppyMode> = zs
-        .iter()
-        .zip(&lambdas)
-        .map(|(z, &l)| asm.describe_mode(&owners, &d, z, l))
-        .collect();
+    floppy_modes.extend(
+        zs.iter()
+            .zip(&lambdas)
+            .map(|(z, &l)| asm.describe_mode(owners, d, z, l)),
+    );
 
     // Solve K_uu X = K_ue in the complement of the floppy modes, with iterative refinement.
     let mut b = Mat::<f64>::zeros(n, 3);
     for r in 0..n {
         for e in 0..3 {
-            b[(r, e)] = asm.kue[r][e];
+            b[(r, e)] = sys.kue[r][e];
         }
     }
     let mut x = b.clone();
@@ -598,7 +640,7 @@ pub fn stiffness(
     let bnorm = fro(b.as_ref()).max(f64::MIN_POSITIVE);
     let mut last = f64::INFINITY;
     for _ in 0..30 {
-        project_out(&mut x, &zs, &d);
+        project_out(&mut x, &zs, d);
         let kx = symv(&kuu, &x);
         let mut r = b.clone();
         for e in 0..3 {
@@ -618,18 +660,18 @@ pub fn stiffness(
             }
         }
     }
-    project_out(&mut x, &zs, &d);
+    project_out(&mut x, &zs, d);
     let mut kstar = asm.kee;
     for a in 0..3 {
         for bb in 0..3 {
             let mut s = 0.0;
             for i in 0..n {
-                s += asm.kue[i][a] * x[(i, bb)];
+                s += sys.kue[i][a] * x[(i, bb)];
             }
             kstar[a][bb] -= s;
         }
     }
-    asm.finish(net, kstar, floppy_modes, opts)
+    asm.finish(net, kstar, floppy_modes, lowest, opts)
 }
 
 /// The same condensation by a dense symmetric eigen-decomposition (nalgebra) of the
@@ -645,6 +687,12 @@ pub fn stiffness_dense(
     let asm = Assembly::new(net, opts)?;
     let n = asm.n;
     let d = asm.diagonal();
+    let owners = asm.dof_owners();
+    // an unconstrained DOF (zero row) keeps a unit scale: its eigenvalue is then exactly 0
+    let free = Reduced::new(&asm, &d, &owners).free;
+    let d: Vec<f64> = (0..n)
+        .map(|k| if free.contains(&owners[k]) { 1.0 } else { d[k] })
+        .collect();
     if let Some(k) = d.iter().position(|&v| v.is_nan() || v <= 0.0) {
         return Err(AnalysisError::Indefinite {
             detail: format!("diagonal entry {k} is {}", d[k]),
@@ -660,11 +708,17 @@ pub fn stiffness_dense(
     let sq: Vec<f64> = d.iter().map(|v| v.sqrt()).collect();
     let ks = nalgebra::DMatrix::from_fn(n, n, |r, c| k[(r, c)] / (sq[r] * sq[c]));
     let eig = ks.symmetric_eigen();
-    let owners = asm.dof_owners();
     let mut modes = Vec::new();
     let mut kstar = asm.kee;
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+    let lowest = LowestEigenvalues {
+        smallest: order.first().map(|&m| eig.eigenvalues[m]),
+        smallest_rigid: order
+            .iter()
+            .map(|&m| eig.eigenvalues[m])
+            .find(|&l| l >= opts.floppy_tolerance),
+    };
     for &m in &order {
         let l = eig.eigenvalues[m];
         if l < -opts.floppy_tolerance {
@@ -689,7 +743,7 @@ pub fn stiffness_dense(
             }
         }
     }
-    asm.finish(net, kstar, modes, opts)
+    asm.finish(net, kstar, modes, lowest, opts)
 }
 
 /// The effect of the geometric (pre-stress) term on C.

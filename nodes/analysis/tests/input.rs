@@ -69,8 +69,8 @@ fn zero_branch_and_ranges_are_named() {
         "contacts[2].normal_force = -1: must be >= 0 (repulsive)"
     );
     let mut net = lattice();
-    net.kt = 0.0;
-    assert_eq!(err_of(&net), "kt = 0: must be > 0");
+    net.kt = -1.0;
+    assert_eq!(err_of(&net), "kt = -1: must be >= 0");
     let mut net = lattice();
     net.particles[4].radius = -0.5;
     assert_eq!(err_of(&net), "particles[4].radius = -0.5: must be > 0");
