@@ -9,23 +9,24 @@
 //!   standard deviation over the seeds).
 
 use anyhow::{Result, anyhow};
+use plotters::chart::MeshStyle;
 use plotters::prelude::*;
 
 use crate::runner::FailureKind;
 use crate::study::{SettingResult, SweepResult};
 
-fn de<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+pub(crate) fn de<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("drawing: {e:?}")
 }
 
-type Chart<'a, 'b> = ChartContext<
+pub(crate) type Chart<'a, 'b> = ChartContext<
     'a,
     SVGBackend<'b>,
     Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
 >;
 
 /// The chart area of both kinds of chart: caption, margins, label areas, linear axes.
-fn frame<'a, 'b>(
+pub(crate) fn frame<'a, 'b>(
     root: &'a DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
     title: &str,
     x: (f64, f64),
@@ -40,8 +41,26 @@ fn frame<'a, 'b>(
         .map_err(de)
 }
 
+/// The look of the axes of every study chart: label and description fonts, grid colours.
+pub(crate) fn house_style<'m, 'a, 'b, X, Y, DB>(
+    m: &'m mut MeshStyle<'a, 'b, X, Y, DB>,
+) -> &'m mut MeshStyle<'a, 'b, X, Y, DB>
+where
+    X: Ranged,
+    Y: Ranged,
+    DB: DrawingBackend,
+{
+    m.label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 14))
+        .light_line_style(RGBColor(238, 238, 238))
+        .bold_line_style(RGBColor(205, 205, 205))
+}
+
 /// The legend of the labelled series, at `position`.
-fn legend<'a, 'b: 'a>(c: &mut Chart<'a, 'b>, position: SeriesLabelPosition) -> Result<()> {
+pub(crate) fn legend<'a, 'b: 'a>(
+    c: &mut Chart<'a, 'b>,
+    position: SeriesLabelPosition,
+) -> Result<()> {
     c.configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK.mix(0.4))
@@ -51,7 +70,7 @@ fn legend<'a, 'b: 'a>(c: &mut Chart<'a, 'b>, position: SeriesLabelPosition) -> R
         .map_err(de)
 }
 
-fn pow10_label(v: &f64) -> String {
+pub(crate) fn pow10_label(v: &f64) -> String {
     let r = v.round();
     if (v - r).abs() < 1e-9 {
         format!("1e{}", r as i64)
@@ -108,19 +127,17 @@ pub fn pareto_svg(sweep: &SweepResult, bound: f64, title: &str) -> Result<String
         let root = SVGBackend::with_string(&mut buf, (760, 520)).into_drawing_area();
         root.fill(&WHITE).map_err(de)?;
         let mut c = frame(&root, title, (x0, x1), (y0, y1))?;
-        c.configure_mesh()
-            .x_desc("wall time of the probe set, s (log)")
-            .y_desc("relative error of deps (log)")
-            .x_label_formatter(&pow10_label)
-            .y_label_formatter(&pow10_label)
-            .x_labels((x1 - x0).ceil() as usize + 2)
-            .y_labels((y1 - y0).ceil() as usize + 2)
-            .label_style(("sans-serif", 13))
-            .axis_desc_style(("sans-serif", 14))
-            .light_line_style(RGBColor(238, 238, 238))
-            .bold_line_style(RGBColor(205, 205, 205))
-            .draw()
-            .map_err(de)?;
+        house_style(
+            c.configure_mesh()
+                .x_desc("wall time of the probe set, s (log)")
+                .y_desc("relative error of deps (log)")
+                .x_label_formatter(&pow10_label)
+                .y_label_formatter(&pow10_label)
+                .x_labels((x1 - x0).ceil() as usize + 2)
+                .y_labels((y1 - y0).ceil() as usize + 2),
+        )
+        .draw()
+        .map_err(de)?;
         // the bound
         let bl = ly(bound);
         let n = 40;
@@ -230,15 +247,13 @@ pub fn sizes_svg(sweep: &SweepResult, title: &str) -> Result<String> {
         let root = SVGBackend::with_string(&mut buf, (760, 520)).into_drawing_area();
         root.fill(&WHITE).map_err(de)?;
         let mut c = frame(&root, title, (x0, x1), (y0, y1))?;
-        c.configure_mesh()
-            .x_desc("number of disks (log10)")
-            .y_desc("angle, degrees")
-            .label_style(("sans-serif", 13))
-            .axis_desc_style(("sans-serif", 14))
-            .light_line_style(RGBColor(238, 238, 238))
-            .bold_line_style(RGBColor(205, 205, 205))
-            .draw()
-            .map_err(de)?;
+        house_style(
+            c.configure_mesh()
+                .x_desc("number of disks (log10)")
+                .y_desc("angle, degrees"),
+        )
+        .draw()
+        .map_err(de)?;
         for (k, (name, col)) in [
             ("pi", RGBColor(31, 119, 180)),
             ("xi", RGBColor(214, 39, 40)),
@@ -271,7 +286,7 @@ pub fn sizes_svg(sweep: &SweepResult, title: &str) -> Result<String> {
 }
 
 /// `[min, max]` of `v` widened by `pad` of its width (at least 0.5 wide).
-fn span(v: &[f64], pad: f64) -> (f64, f64) {
+pub(crate) fn span(v: &[f64], pad: f64) -> (f64, f64) {
     let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if !(lo.is_finite() && hi.is_finite()) {

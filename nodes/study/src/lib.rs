@@ -12,7 +12,10 @@
 //! - [`runner`]: the probe set at one setting, probes in parallel;
 //! - [`measure`]: the error measures (deps, deps_P, pi, xi, E_P);
 //! - [`study`]: the run (reference, sweeps, Pareto fronts, defaults);
-//! - [`chart`], [`outputs`]: charts (SVG, PNG), CSV, JSON and the Markdown summary.
+//! - [`chart`], [`outputs`]: charts (SVG, PNG), CSV, JSON and the Markdown summary;
+//! - [`rigidity`], [`rigidity_chart`]: where the stiffness matrix becomes singular, a sweep
+//!   of `stiffness.kt_ratio` or `stiffness.removed_fraction` on a network snapshot, charted
+//!   with the rigidity boundary (the command `dem-rigidity`).
 //!
 //! Units: the scene's `P`, `d`, `t0 = sqrt(m/P)`; strains dimensionless, compression positive.
 //! Results do not depend on the number of parallel probes (each probe is deterministic and
@@ -23,6 +26,8 @@
 pub mod chart;
 pub mod measure;
 pub mod outputs;
+pub mod rigidity;
+pub mod rigidity_chart;
 pub mod runner;
 pub mod settings;
 pub mod spec;
