@@ -8,6 +8,10 @@
 //! A 200-disk A4 specimen, one investigation point at sigma22/sigma11 = 1.2, 4 directions x 2
 //! levels and a control probe (the scene of `dem-orchestrator`'s end-to-end test).
 //!
+//! The tests: a remote worker gives the same probes as a local one; a remote worker killed
+//! mid-probe has its job re-queued; a network partition (the veth cut) mid-probe has the job
+//! re-queued, and once healed, the old job's late reply is discarded by the new link.
+//!
 //! Needs root (CAP_SYS_ADMIN for `unshare -n`, CAP_NET_ADMIN for the veth pair) and the node
 //! binaries (`cargo build --release -p dem-bus -p dem-orchestrator -p dem-bridge`). A test that
 //! cannot create its namespaces fails and names the missing privilege.
@@ -84,11 +88,38 @@ impl Netns {
     }
 }
 
-/// Two namespaces joined by a veth pair: `a` is 10.77.<n>.1, `b` 10.77.<n>.2; multicast (DDS
-/// discovery) is routed on the veth. Nothing else is in either.
-fn two_namespaces() -> (Netns, Netns) {
+/// Two namespaces joined by a veth pair: `a` is 10.77.<n>.1 on veth `va`, `b` 10.77.<n>.2 on
+/// `vb`; multicast (DDS discovery) is routed on the veth. Nothing else is in either.
+struct Pair {
+    a: Netns,
+    b: Netns,
+    va: String,
+    vb: String,
+}
+
+impl Pair {
+    /// A network partition: `b`'s end of the veth goes down, so neither side hears the other.
+    fn cut(&self) {
+        self.b.ip(&["link", "set", &self.vb, "down"]);
+    }
+
+    /// Heals [`Pair::cut`]: the veth up again, and the multicast routes (the kernel drops a
+    /// device's routes when it goes down) put back.
+    fn heal(&self) {
+        self.b.ip(&["link", "set", &self.vb, "up"]);
+        for (ns, dev) in [(&self.a, &self.va), (&self.b, &self.vb)] {
+            ns.ip(&["route", "replace", "224.0.0.0/4", "dev", dev]);
+        }
+    }
+}
+
+fn two_namespaces() -> Pair {
     let (a, b) = (Netns::new(), Netns::new());
     let n = std::process::id() % 250;
+    // one pair per test of this process: names and subnets of their own
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let k = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let n = (n + 5 * k) % 250;
     let (va, vb) = (format!("dva{n}"), format!("dvb{n}"));
     let o = Command::new("ip")
         .args([
@@ -122,7 +153,7 @@ fn two_namespaces() -> (Netns, Netns) {
         let links = String::from_utf8_lossy(&links.stdout).to_string();
         assert_eq!(links.lines().count(), 2, "lo and the veth only: {links}");
     }
-    (a, b)
+    Pair { a, b, va, vb }
 }
 
 fn campaign(dir: &Path, name: &str, local: usize, remote: Option<(&str, u16)>) -> PathBuf {
@@ -248,6 +279,10 @@ fn shm_reference(dir: &Path, tag: &str) -> std::collections::BTreeMap<String, ([
 }
 
 fn agent(b: &Netns, dir: &Path, worker: &str, domain: u16) -> Child {
+    agent_with(b, dir, worker, domain, &[])
+}
+
+fn agent_with(b: &Netns, dir: &Path, worker: &str, domain: u16, extra: &[&str]) -> Child {
     let mut cmd = b.command(env!("CARGO_BIN_EXE_dem-bridge"));
     cmd.args([
         "worker",
@@ -259,7 +294,8 @@ fn agent(b: &Netns, dir: &Path, worker: &str, domain: u16) -> Child {
         "1",
         "--cache",
     ])
-    .arg(dir.join(format!("cache_{worker}")));
+    .arg(dir.join(format!("cache_{worker}")))
+    .args(extra);
     spawn(cmd, Some(&dir.join(format!("{worker}.agent.log"))))
 }
 
@@ -268,7 +304,7 @@ fn a_remote_worker_over_dds_gives_bit_identical_probes() {
     let tag = std::process::id().to_string();
     let dir = std::env::temp_dir().join(format!("dem_scale_out_{tag}"));
     let _ = std::fs::remove_dir_all(&dir);
-    let (a, b) = two_namespaces();
+    let Pair { a, b, .. } = two_namespaces();
     let reference = shm_reference(&dir, &tag);
 
     let worker = format!("w{tag}");
@@ -309,7 +345,7 @@ fn a_remote_worker_killed_mid_probe_has_its_job_requeued() {
     let tag = format!("{}k", std::process::id());
     let dir = std::env::temp_dir().join(format!("dem_scale_out_{tag}"));
     let _ = std::fs::remove_dir_all(&dir);
-    let (a, b) = two_namespaces();
+    let Pair { a, b, .. } = two_namespaces();
     let reference = shm_reference(&dir, &tag);
 
     let worker = format!("w{tag}");
@@ -373,5 +409,297 @@ fn a_remote_worker_killed_mid_probe_has_its_job_requeued() {
     let link_log =
         std::fs::read_to_string(out.join(format!("logs/{name}_w1.link.log"))).unwrap_or_default();
     assert!(link_log.contains("lost"), "{link_log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Process ids of the `dem-sim` processes serving run `run`.
+fn sim_pids(run: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|n| n.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmd
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).to_string())
+            .collect();
+        if args.first().is_some_and(|a| a.ends_with("dem-sim"))
+            && args.windows(2).any(|w| w[0] == "--run" && w[1] == run)
+        {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+fn signal(pid: u32, sig: &str) {
+    let ok = Command::new("kill")
+        .args([&format!("-{sig}"), &pid.to_string()])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        eprintln!("SIG{sig} to {pid}: no such process");
+    }
+}
+
+/// Processes stopped with SIGSTOP, continued when this is dropped (a failing test leaves no
+/// stopped process behind).
+struct Paused(Vec<u32>);
+
+impl Paused {
+    fn pause(&mut self, pid: u32) {
+        signal(pid, "STOP");
+        self.0.push(pid);
+    }
+
+    fn resume(&mut self, pid: u32) {
+        signal(pid, "CONT");
+        self.0.retain(|p| *p != pid);
+    }
+}
+
+impl Drop for Paused {
+    fn drop(&mut self) {
+        for pid in &self.0 {
+            signal(*pid, "CONT");
+        }
+    }
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_default()
+}
+
+/// Waits until `cond` holds for the text of `path`; panics naming `what` after `timeout`.
+fn wait_log(path: &Path, what: &str, timeout: Duration, cond: impl Fn(&str) -> bool) -> String {
+    let t0 = Instant::now();
+    loop {
+        let text = read(path);
+        if cond(&text) {
+            return text;
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "{what}: not within {:.0} s; {}:\n{text}",
+            timeout.as_secs_f64(),
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The last job the link sent: (its DDS job id, its kind code).
+fn last_sent(link_log: &str) -> Option<(u64, u32)> {
+    link_log.lines().rev().find_map(|l| {
+        let rest = l.strip_prefix("dem-bridge link: job ")?;
+        let (_, after) = rest.split_once(", kind ")?;
+        let (kind, after) = after.split_once(") sent to ")?;
+        let id = after.rsplit_once(" as job ")?.1.trim().parse().ok()?;
+        Some((id, kind.parse().ok()?))
+    })
+}
+
+/// The summary lines of the links (`dem-bridge link: summary {...}`), in order.
+fn link_summaries(link_log: &str) -> Vec<Value> {
+    link_log
+        .lines()
+        .filter_map(|l| l.strip_prefix("dem-bridge link: summary "))
+        .filter_map(|j| serde_json::from_str(j).ok())
+        .collect()
+}
+
+/// Waits until the journal shows a probe running on the remote worker (worker 1) that is not
+/// in `seen`, and returns its id.
+fn remote_probe_running(run: &mut Child, out: &Path, seen: &[String]) -> String {
+    let t0 = Instant::now();
+    loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(240),
+            "no probe ever ran on the remote worker"
+        );
+        assert!(
+            matches!(run.0.try_wait(), Ok(None)),
+            "the campaign ended before a probe ran on the remote worker"
+        );
+        let running = journal(out).and_then(|j| {
+            j["entries"]
+                .as_object()
+                .unwrap()
+                .iter()
+                .find_map(|(id, e)| {
+                    (id.starts_with("probe_")
+                        && !seen.contains(id)
+                        && e["status"] == "running"
+                        && e["attempts"]
+                            .as_array()
+                            .and_then(|a| a.last())
+                            .is_some_and(|a| a["worker"] == 1 && a["outcome"] == "running"))
+                    .then(|| id.clone())
+                })
+        });
+        if let Some(id) = running {
+            return id;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A network partition during a remote probe, then a late reply on purpose.
+///
+/// While the remote worker runs a probe, its simulator is paused (SIGSTOP) so that the job
+/// cannot end, and the veth is cut. The link's heartbeat deadline fires, the orchestrator
+/// re-queues the probe, and a new link looks for the worker. The local simulator is paused
+/// meanwhile, so the campaign cannot end before the new link finds the worker. The veth is
+/// healed; once the new link answers, the remote simulator goes on and the old job's reply
+/// reaches the new link, which must discard it (it never sent that job id). Then the local
+/// simulator goes on and the campaign completes with the probes of the shared-memory run, bit
+/// for bit, each recorded once.
+#[test]
+fn a_partition_requeues_the_remote_probe_and_the_late_reply_is_discarded() {
+    let tag = format!("{}p", std::process::id());
+    let dir = std::env::temp_dir().join(format!("dem_scale_out_{tag}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    let pair = two_namespaces();
+    let reference = shm_reference(&dir, &tag);
+
+    let worker = format!("w{tag}");
+    let domain = 21;
+    let _agent = agent_with(&pair.b, &dir, &worker, domain, &[]);
+    let agent_log = dir.join(format!("{worker}.agent.log"));
+    let name = format!("so{tag}d");
+    let out = dir.join(format!("out_{name}"));
+    let link_log = out.join(format!("logs/{name}_w1.link.log"));
+    let mut cmd = pair.a.command(binaries());
+    cmd.arg(campaign(&dir, &name, 1, Some((&worker, domain))))
+        .arg("--quiet");
+    let mut run = spawn(cmd, None);
+    let mut paused = Paused(Vec::new());
+    let remote_run = format!("{worker}_w0");
+
+    // a remote job of a probe that is started and cannot end: its simulator paused
+    let mut seen = Vec::new();
+    let (probe, old_job, remote_sim) = loop {
+        let probe = remote_probe_running(&mut run, &out, &seen);
+        // the worker starts its simulator with its first job
+        let t0 = Instant::now();
+        let pids = loop {
+            let pids = sim_pids(&remote_run);
+            if !pids.is_empty() || t0.elapsed() > Duration::from_secs(30) {
+                break pids;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        assert_eq!(pids.len(), 1, "one remote simulator: {pids:?}");
+        paused.pause(pids[0]);
+        std::thread::sleep(Duration::from_millis(1000));
+        let (id, kind) = last_sent(&read(&link_log)).expect("the link logs the jobs it sends");
+        let log = read(&agent_log);
+        let started = log.contains(&format!("job {id} ({kind}) started"));
+        let answered = log.contains(&format!("job {id} ({kind}) answered"));
+        if started && !answered {
+            break (probe, id, pids[0]);
+        }
+        // the job ended before the pause: the next remote probe
+        paused.resume(pids[0]);
+        seen.push(probe);
+    };
+    eprintln!("paused remote job {old_job} of {probe} (simulator pid {remote_sim})");
+    // the local simulator (a restart for another thread count happens before the probes)
+    let local_run = format!("{name}_w0");
+    let local_sims = sim_pids(&local_run);
+    assert!(!local_sims.is_empty(), "no local simulator");
+    eprintln!("pausing the local simulator {local_sims:?}");
+    for pid in &local_sims {
+        paused.pause(*pid);
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        sim_pids(&local_run),
+        local_sims,
+        "the local simulator was replaced"
+    );
+
+    pair.cut();
+    let t_cut = Instant::now();
+    let log = wait_log(
+        &link_log,
+        "the link loses the worker",
+        Duration::from_secs(60),
+        |t| t.contains(&format!("job {old_job} given up")),
+    );
+    eprintln!(
+        "link lost the worker {:.1} s after the cut",
+        t_cut.elapsed().as_secs_f64()
+    );
+    let answers_before = log.matches(" answers (ping ").count();
+    pair.heal();
+    let t_heal = Instant::now();
+    wait_log(
+        &link_log,
+        "a new link finds the worker",
+        Duration::from_secs(120),
+        |t| t.matches(" answers (ping ").count() > answers_before,
+    );
+    eprintln!(
+        "a new link found the worker {:.1} s after the heal",
+        t_heal.elapsed().as_secs_f64()
+    );
+    paused.resume(remote_sim);
+    let log = wait_log(
+        &link_log,
+        "the new link discards the old job's late reply",
+        Duration::from_secs(120),
+        |t| t.contains(&format!("discarded a late reply for job {old_job} ")),
+    );
+    eprintln!(
+        "{}",
+        log.lines()
+            .find(|l| l.contains("discarded a late reply"))
+            .unwrap_or_default()
+    );
+    for pid in &local_sims {
+        paused.resume(*pid);
+    }
+
+    let (ok, text) = run.finish(Duration::from_secs(300));
+    let s = summary(ok, &text);
+    assert!(s["worker_restarts"].as_u64().unwrap() >= 1, "{s}");
+    assert_eq!(probes(&out), reference, "with a partition vs without");
+    let j = journal(&out).unwrap();
+    let entries = j["entries"].as_object().unwrap();
+    // the paused probe: given up on worker 1 as a death, then done once
+    let attempts = entries[&probe]["attempts"].as_array().unwrap();
+    assert!(
+        attempts
+            .iter()
+            .any(|a| a["worker"] == 1 && a["outcome"].as_str().unwrap().starts_with("worker died")),
+        "{probe}: {attempts:?}"
+    );
+    // no result recorded twice: the late reply never reached the orchestrator
+    for (id, e) in entries {
+        let done = e["attempts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|a| a["outcome"] == "done")
+            .count();
+        assert_eq!(done, 1, "{id}: {e}");
+    }
+    let log = read(&link_log);
+    let sums = link_summaries(&log);
+    let last = sums.last().expect("the last link's summary");
+    assert_eq!(last["end"], "ended", "{sums:?}");
+    assert!(
+        last["late_replies_discarded"].as_u64().unwrap() >= 1,
+        "{sums:?}"
+    );
+    assert!(
+        sums.iter().any(|s| s["end"] == "lost"),
+        "the lost link's summary: {sums:?}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -353,6 +353,10 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
                     job_tx
                         .send((p.job.clone(), p.servo.clone()))
                         .context("the job thread has ended")?;
+                    eprintln!(
+                        "dem-bridge worker: job {} ({}) started",
+                        req.job_id, req.kind
+                    );
                     current = Some((id, req, p, Instant::now()));
                 }
                 Err(e) => {

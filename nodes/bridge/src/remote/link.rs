@@ -17,7 +17,7 @@
 //! * A `shutdown` job is answered here and ends the link; the remote worker stays up for the
 //!   next campaign.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -76,6 +76,8 @@ struct Background {
     /// The inputs of the job in hand, by digest.
     offered: HashMap<String, Arc<Vec<u8>>>,
     chunks_out: u64,
+    /// The DDS job id of the job in hand (0: none).
+    in_hand: u64,
 }
 
 impl Background {
@@ -109,11 +111,20 @@ impl Background {
         {
             return Err(LinkEnd::Lost(
                 self.worker.clone(),
-                format!(
-                    "no heartbeat for {:.1} s (deadline {:.1} s)",
-                    t.elapsed().as_secs_f64(),
-                    self.deadline.as_secs_f64()
-                ),
+                if self.in_hand == 0 {
+                    format!(
+                        "no heartbeat for {:.1} s (deadline {:.1} s), no job in hand",
+                        t.elapsed().as_secs_f64(),
+                        self.deadline.as_secs_f64()
+                    )
+                } else {
+                    format!(
+                        "no heartbeat for {:.1} s (deadline {:.1} s); job {} given up",
+                        t.elapsed().as_secs_f64(),
+                        self.deadline.as_secs_f64(),
+                        self.in_hand
+                    )
+                },
             )
             .into());
         }
@@ -127,10 +138,31 @@ pub struct Link {
     jobs: Client<WorkRequest, WorkReply>,
     results: Client<ChunkRequest, ChunkReply>,
     bg: Background,
-    /// Late replies discarded.
-    pub discarded: u64,
+    /// What the link has done (printed as its summary when it ends).
+    pub counters: LinkCounters,
     last_id: u64,
+    /// The job ids this link sent (pings and jobs), newest last, at most [`SENT_KEPT`].
+    sent: VecDeque<u64>,
     _dds: Dds,
+}
+
+/// How many of its own job ids a link remembers, to tell a repeated answer from a late one.
+const SENT_KEPT: usize = 4096;
+
+/// Counters of a link, printed as one JSON line (`dem-bridge link: summary {...}`) when it
+/// ends, however it ends.
+#[derive(Debug, Default, Clone, serde::Serialize)]
+pub struct LinkCounters {
+    /// Jobs answered by the worker and passed on to the orchestrator.
+    pub jobs: u64,
+    /// Replies for job ids this link never sent: late answers to attempts of an earlier link
+    /// (one that lost the worker), discarded and never passed on.
+    pub late_replies_discarded: u64,
+    /// Replies for ids this link sent but no longer waits for (an answer repeated after a
+    /// resend, a ping answered twice), discarded.
+    pub repeats_discarded: u64,
+    /// Chunks of input files served on `checkpoints`.
+    pub chunks_served: u64,
 }
 
 fn now_ns() -> u64 {
@@ -161,21 +193,74 @@ impl Link {
             deadline: cfg.deadline,
             offered: HashMap::new(),
             chunks_out: 0,
+            in_hand: 0,
         };
         Ok(Link {
             cfg,
             jobs,
             results,
             bg,
-            discarded: 0,
+            counters: LinkCounters::default(),
             last_id: 0,
+            sent: VecDeque::new(),
             _dds: dds,
         })
     }
 
     fn next_id(&mut self) -> u64 {
         self.last_id = now_ns().max(self.last_id + 1);
+        if self.sent.len() >= SENT_KEPT {
+            self.sent.pop_front();
+        }
+        self.sent.push_back(self.last_id);
         self.last_id
+    }
+
+    /// The counters, with the chunks served so far.
+    pub fn summary(&self) -> LinkCounters {
+        LinkCounters {
+            chunks_served: self.bg.chunks_out,
+            ..self.counters.clone()
+        }
+    }
+
+    /// Reads every job reply that has arrived. The last reply whose id is in `wanted` is
+    /// returned; every other one is discarded, counted and logged: a reply for an id this link
+    /// never sent is a late answer to an earlier link's attempt, one for an id it sent is a
+    /// repeat.
+    fn take_replies(&mut self, wanted: &[u64]) -> Result<Option<WorkReply>> {
+        let mut got = None;
+        while let Some((_, r)) = self
+            .jobs
+            .receive_response()
+            .map_err(|e| anyhow!("receiving a job reply: {e:?}"))?
+        {
+            if wanted.contains(&r.job_id) {
+                got = Some(r);
+                continue;
+            }
+            let hand = match self.bg.in_hand {
+                0 => "no job in hand".to_string(),
+                id => format!("the job in hand is {id}"),
+            };
+            if self.sent.contains(&r.job_id) {
+                self.counters.repeats_discarded += 1;
+                eprintln!(
+                    "dem-bridge link: discarded a repeated reply for job {} ({hand})",
+                    r.job_id
+                );
+            } else {
+                self.counters.late_replies_discarded += 1;
+                eprintln!(
+                    "dem-bridge link: discarded a late reply for job {} (status {}, not sent by \
+                     this link; {hand}): {}",
+                    r.job_id,
+                    r.status,
+                    r.detail.chars().take(120).collect::<String>()
+                );
+            }
+        }
+        Ok(got)
     }
 
     /// Pings the worker until it answers and its heartbeat arrives; the round trip of the
@@ -183,6 +268,7 @@ impl Link {
     pub fn connect(&mut self, stop: &AtomicBool) -> Result<Duration> {
         let t0 = Instant::now();
         let mut sent: Option<(u64, Instant)> = None;
+        let mut pings: Vec<u64> = Vec::new();
         let mut answered: Option<Duration> = None;
         while t0.elapsed() < self.cfg.connect {
             if stop.load(Ordering::Relaxed) {
@@ -198,17 +284,13 @@ impl Link {
                 let id = self.next_id();
                 self.send(id, KIND_PING, "", Vec::new())?;
                 sent = Some((id, Instant::now()));
+                pings.push(id);
             }
-            while let Some((_, r)) = self
-                .jobs
-                .receive_response()
-                .map_err(|e| anyhow!("receiving a job reply: {e:?}"))?
+            if self.take_replies(&pings)?.is_some()
+                && let Some((_, t)) = sent
+                && answered.is_none()
             {
-                if let Some((id, t)) = sent
-                    && r.job_id == id
-                {
-                    answered = Some(t.elapsed());
-                }
+                answered = Some(t.elapsed());
             }
             std::thread::sleep(Duration::from_millis(2));
         }
@@ -249,14 +331,8 @@ impl Link {
         let t0 = Instant::now();
         self.send(id, KIND_PING, "", Vec::new())?;
         while t0.elapsed() < timeout {
-            while let Some((_, r)) = self
-                .jobs
-                .receive_response()
-                .map_err(|e| anyhow!("receiving a job reply: {e:?}"))?
-            {
-                if r.job_id == id {
-                    return Ok(t0.elapsed());
-                }
+            if self.take_replies(&[id])?.is_some() {
+                return Ok(t0.elapsed());
             }
             self.bg.tick()?;
             std::thread::yield_now();
@@ -267,7 +343,27 @@ impl Link {
     /// Runs one job on the worker: inputs offered by digest, the spec sent, the reply awaited
     /// (resent while the worker's heartbeat does not name it), the outputs fetched and written
     /// where the spec names them. Returns the status and the detail.
-    pub fn run_job(&mut self, job: &Job, stop: &AtomicBool) -> Result<(JobStatus, String)> {
+    /// `label` names the job in the log (the orchestrator's iceoryx2 job id).
+    pub fn run_job(
+        &mut self,
+        job: &Job,
+        label: u64,
+        stop: &AtomicBool,
+    ) -> Result<(JobStatus, String)> {
+        let out = self.run_job_inner(job, label, stop);
+        self.bg.in_hand = 0;
+        if out.is_ok() {
+            self.counters.jobs += 1;
+        }
+        out
+    }
+
+    fn run_job_inner(
+        &mut self,
+        job: &Job,
+        label: u64,
+        stop: &AtomicBool,
+    ) -> Result<(JobStatus, String)> {
         let spec = job.to_spec()?;
         let mut inputs = Vec::new();
         self.bg.offered.clear();
@@ -285,6 +381,13 @@ impl Link {
             }
         }
         let id = self.next_id();
+        self.bg.in_hand = id;
+        eprintln!(
+            "dem-bridge link: job {label} ({:?}, kind {}) sent to {} as job {id}",
+            job.kind(),
+            job.kind().code(),
+            self.cfg.worker
+        );
         self.send(id, job.kind().code(), &spec, inputs.clone())?;
         let mut sent = Instant::now();
         let reply = loop {
@@ -292,24 +395,8 @@ impl Link {
                 bail!("stopped by a signal");
             }
             self.bg.tick()?;
-            let mut got = None;
-            while let Some((_, r)) = self
-                .jobs
-                .receive_response()
-                .map_err(|e| anyhow!("receiving a job reply: {e:?}"))?
-            {
-                if r.job_id == id {
-                    got = Some(r);
-                } else {
-                    // a late answer to an attempt given up (or to a ping)
-                    self.discarded += 1;
-                    eprintln!(
-                        "dem-bridge link: discarded a reply for job {} (the job in hand is {id})",
-                        r.job_id
-                    );
-                }
-            }
-            if let Some(r) = got {
+            // anything else is a late answer to an attempt given up, or a repeat
+            if let Some(r) = self.take_replies(&[id])? {
                 break r;
             }
             // the worker names the job it runs in its heartbeat: a request it has not seen
@@ -350,7 +437,8 @@ impl Link {
 }
 
 /// Runs a link until its worker is lost, a `shutdown` job, or SIGINT/SIGTERM. The error of a
-/// lost or unreachable worker is a [`LinkEnd`].
+/// lost or unreachable worker is a [`LinkEnd`]. However it ends, the link prints its counters
+/// ([`LinkCounters`]) as `dem-bridge link: summary {...}`.
 pub fn run(cfg: LinkConfig) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     {
@@ -361,9 +449,26 @@ pub fn run(cfg: LinkConfig) -> Result<()> {
     if cfg.exit_with_parent {
         dem_bus::parent::stop_when_parent_exits(Arc::clone(&stop), "dem-bridge link");
     }
-    let run = cfg.run.clone();
     let mut link = Link::new(cfg)?;
-    let rtt = link.connect(&stop)?;
+    let out = serve(&mut link, &stop);
+    let end = match &out {
+        Ok(()) => "ended",
+        Err(e) => match e.downcast_ref::<LinkEnd>() {
+            Some(LinkEnd::Lost(..)) => "lost",
+            Some(LinkEnd::Unreachable(..)) => "unreachable",
+            None => "error",
+        },
+    };
+    let mut summary = serde_json::to_value(link.summary()).unwrap_or_default();
+    summary["end"] = end.into();
+    summary["worker"] = link.cfg.worker.clone().into();
+    eprintln!("dem-bridge link: summary {summary}");
+    out
+}
+
+fn serve(link: &mut Link, stop: &AtomicBool) -> Result<()> {
+    let run = link.cfg.run.clone();
+    let rtt = link.connect(stop)?;
     eprintln!(
         "dem-bridge link: worker {} answers (ping {:.3} ms); serving /dem/{run}/jobs",
         link.cfg.worker,
@@ -380,6 +485,8 @@ pub fn run(cfg: LinkConfig) -> Result<()> {
             return Ok(());
         }
         link.bg.tick()?;
+        // a late reply that arrives while no job is in hand is discarded at once
+        link.take_replies(&[])?;
         let active = match server.receive() {
             Ok(Some(a)) => a,
             Ok(None) => {
@@ -401,7 +508,7 @@ pub fn run(cfg: LinkConfig) -> Result<()> {
                 serde_json::json!({ "shutdown": true }).to_string(),
                 true,
             ),
-            Ok(job) => match link.run_job(&job, &stop) {
+            Ok(job) => match link.run_job(&job, request.job_id, stop) {
                 Ok((s, d)) => (s, d, false),
                 // lost: exit without an answer, which the orchestrator sees as a death
                 Err(e) if e.is::<LinkEnd>() => return Err(e),
@@ -422,10 +529,7 @@ pub fn run(cfg: LinkConfig) -> Result<()> {
             t0.elapsed().as_secs_f64()
         );
         if exit {
-            eprintln!(
-                "dem-bridge link: shutdown; {} late replies discarded, {} chunks served",
-                link.discarded, link.bg.chunks_out
-            );
+            eprintln!("dem-bridge link: shutdown");
             return Ok(());
         }
     }
