@@ -52,6 +52,10 @@ enum Command {
         /// Engine threads of the simulator (default: the cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Seconds without hearing a link (its heartbeat or a request) after which the running
+        /// job is cancelled and its simulator stopped, [0.5, 3600].
+        #[arg(long, default_value_t = 5.0)]
+        link_deadline_s: f64,
     },
     /// The orchestrator's end of a remote worker (started by dem-orchestrator): serve the
     /// iceoryx2 job service of RUN and carry its jobs to worker NAME over DDS. Exit code 3:
@@ -118,7 +122,9 @@ fn main() -> Result<()> {
             cache,
             bin_dir,
             threads,
+            link_deadline_s,
         } => {
+            let link_deadline = check_seconds("link-deadline-s", link_deadline_s, 0.5, 3600.0)?;
             let bin_dir = match bin_dir {
                 Some(b) => b,
                 None => std::env::current_exe()
@@ -137,6 +143,7 @@ fn main() -> Result<()> {
                 cache,
                 bin_dir,
                 threads,
+                link_deadline,
             })
         }
         Command::Link {

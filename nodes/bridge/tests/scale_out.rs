@@ -548,66 +548,151 @@ fn remote_probe_running(run: &mut Child, out: &Path, seen: &[String]) -> String 
     }
 }
 
-/// A network partition during a remote probe, then a late reply on purpose.
-///
-/// While the remote worker runs a probe, its simulator is paused (SIGSTOP) so that the job
-/// cannot end, and the veth is cut. The link's heartbeat deadline fires, the orchestrator
-/// re-queues the probe, and a new link looks for the worker. The local simulator is paused
-/// meanwhile, so the campaign cannot end before the new link finds the worker. The veth is
-/// healed; once the new link answers, the remote simulator goes on and the old job's reply
-/// reaches the new link, which must discard it (it never sent that job id). Then the local
-/// simulator goes on and the campaign completes with the probes of the shared-memory run, bit
-/// for bit, each recorded once.
-#[test]
-fn a_partition_requeues_the_remote_probe_and_the_late_reply_is_discarded() {
-    let tag = format!("{}p", std::process::id());
-    let dir = std::env::temp_dir().join(format!("dem_scale_out_{tag}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    let pair = two_namespaces();
-    let reference = shm_reference(&dir, &tag);
-
-    let worker = format!("w{tag}");
-    let domain = 21;
-    let _agent = agent_with(&pair.b, &dir, &worker, domain, &[]);
-    let agent_log = dir.join(format!("{worker}.agent.log"));
-    let name = format!("so{tag}d");
-    let out = dir.join(format!("out_{name}"));
-    let link_log = out.join(format!("logs/{name}_w1.link.log"));
-    let mut cmd = pair.a.command(binaries());
-    cmd.arg(campaign(&dir, &name, 1, Some((&worker, domain))))
-        .arg("--quiet");
-    let mut run = spawn(cmd, None);
-    let mut paused = Paused(Vec::new());
-    let remote_run = format!("{worker}_w0");
-
-    // a remote job of a probe that is started and cannot end: its simulator paused
+/// Waits for a probe on the remote worker and pauses the remote simulator (SIGSTOP) while it
+/// runs a job of that probe that has started and not ended, so that the job cannot end
+/// (retrying with the next remote probe if the job ended first). Returns the probe's journal
+/// id, the paused job's DDS id and the simulator's pid.
+fn pause_a_remote_probe(
+    run: &mut Child,
+    out: &Path,
+    link_log: &Path,
+    agent_log: &Path,
+    remote_run: &str,
+    sim_log: &Path,
+    paused: &mut Paused,
+) -> (String, u64, u32) {
     let mut seen = Vec::new();
-    let (probe, old_job, remote_sim) = loop {
-        let probe = remote_probe_running(&mut run, &out, &seen);
+    loop {
+        let probe = remote_probe_running(run, out, &seen);
         // the worker starts its simulator with its first job
         let t0 = Instant::now();
         let pids = loop {
-            let pids = sim_pids(&remote_run);
+            let pids = sim_pids(remote_run);
             if !pids.is_empty() || t0.elapsed() > Duration::from_secs(30) {
                 break pids;
             }
             std::thread::sleep(Duration::from_millis(20));
         };
         assert_eq!(pids.len(), 1, "one remote simulator: {pids:?}");
+        // paused once it serves (a job then reaches it and waits)
+        wait_log(
+            sim_log,
+            "the remote simulator serves",
+            Duration::from_secs(60),
+            |t| t.contains("serving jobs on"),
+        );
         paused.pause(pids[0]);
         std::thread::sleep(Duration::from_millis(1000));
-        let (id, kind) = last_sent(&read(&link_log)).expect("the link logs the jobs it sends");
-        let log = read(&agent_log);
+        let (id, kind) = last_sent(&read(link_log)).expect("the link logs the jobs it sends");
+        let log = read(agent_log);
         let started = log.contains(&format!("job {id} ({kind}) started"));
         let answered = log.contains(&format!("job {id} ({kind}) answered"));
         if started && !answered {
-            break (probe, id, pids[0]);
+            return (probe, id, pids[0]);
         }
         // the job ended before the pause: the next remote probe
         paused.resume(pids[0]);
         seen.push(probe);
-    };
-    eprintln!("paused remote job {old_job} of {probe} (simulator pid {remote_sim})");
+    }
+}
+
+/// A campaign with 1 local and 1 remote worker whose remote job of a probe is paused
+/// ([`pause_a_remote_probe`]), the worker started with `agent_args`.
+struct PausedRun {
+    dir: PathBuf,
+    pair: Pair,
+    reference: std::collections::BTreeMap<String, ([u64; 3], bool)>,
+    _agent: Child,
+    agent_log: PathBuf,
+    name: String,
+    out: PathBuf,
+    link_log: PathBuf,
+    run: Child,
+    paused: Paused,
+    remote_run: String,
+    probe: String,
+    job: u64,
+    remote_sim: u32,
+}
+
+impl PausedRun {
+    fn start(tag: &str, domain: u16, agent_args: &[&str]) -> PausedRun {
+        let dir = std::env::temp_dir().join(format!("dem_scale_out_{tag}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        let pair = two_namespaces();
+        let reference = shm_reference(&dir, tag);
+        let worker = format!("w{tag}");
+        let agent = agent_with(&pair.b, &dir, &worker, domain, agent_args);
+        let agent_log = dir.join(format!("{worker}.agent.log"));
+        let name = format!("so{tag}d");
+        let out = dir.join(format!("out_{name}"));
+        let link_log = out.join(format!("logs/{name}_w1.link.log"));
+        let mut cmd = pair.a.command(binaries());
+        cmd.arg(campaign(&dir, &name, 1, Some((&worker, domain))))
+            .arg("--quiet");
+        let mut run = spawn(cmd, None);
+        let mut paused = Paused(Vec::new());
+        let remote_run = format!("{worker}_w0");
+        let (probe, job, remote_sim) = pause_a_remote_probe(
+            &mut run,
+            &out,
+            &link_log,
+            &agent_log,
+            &remote_run,
+            &dir.join(format!("cache_{worker}/logs/{remote_run}.sim.log")),
+            &mut paused,
+        );
+        eprintln!("paused remote job {job} of {probe} (simulator pid {remote_sim})");
+        PausedRun {
+            dir,
+            pair,
+            reference,
+            _agent: agent,
+            agent_log,
+            name,
+            out,
+            link_log,
+            run,
+            paused,
+            remote_run,
+            probe,
+            job,
+            remote_sim,
+        }
+    }
+}
+
+/// A network partition during a remote probe, then a late reply on purpose.
+///
+/// While the remote worker runs a probe, its simulator is paused (SIGSTOP) so that the job
+/// cannot end, and the veth is cut. The link's heartbeat deadline fires, the orchestrator
+/// re-queues the probe, and a new link looks for the worker. The local simulator is paused
+/// meanwhile, so the campaign cannot end before the new link finds the worker. The veth is
+/// healed; the new link cancels what the worker runs (the worker's own link deadline is long
+/// here), the worker stops the paused simulator, and the old job's answer reaches the new
+/// link, which must discard it (it never sent that job id). Then the local simulator goes on
+/// and the campaign completes with the probes of the shared-memory run, bit for bit, each
+/// recorded once.
+#[test]
+fn a_partition_requeues_the_remote_probe_and_the_late_reply_is_discarded() {
+    let tag = format!("{}p", std::process::id());
+    // the worker's own link deadline is long here: the new link's cancel ends the old job
+    let PausedRun {
+        dir,
+        pair,
+        reference,
+        _agent,
+        agent_log,
+        name,
+        out,
+        link_log,
+        run,
+        mut paused,
+        probe,
+        job: old_job,
+        remote_sim,
+        ..
+    } = PausedRun::start(&tag, 21, &["--link-deadline-s", "600"]);
     // the local simulator (a restart for another thread count happens before the probes)
     let local_run = format!("{name}_w0");
     let local_sims = sim_pids(&local_run);
@@ -648,7 +733,8 @@ fn a_partition_requeues_the_remote_probe_and_the_late_reply_is_discarded() {
         "a new link found the worker {:.1} s after the heal",
         t_heal.elapsed().as_secs_f64()
     );
-    paused.resume(remote_sim);
+    // the remote simulator stays paused: the new link's cancel stops it, and the old job's
+    // cancelled answer is the late reply
     let log = wait_log(
         &link_log,
         "the new link discards the old job's late reply",
@@ -689,7 +775,23 @@ fn a_partition_requeues_the_remote_probe_and_the_late_reply_is_discarded() {
             .count();
         assert_eq!(done, 1, "{id}: {e}");
     }
+    // the new link cancelled the old job on the worker: its simulator stopped, not run on
+    let log = read(&agent_log);
+    assert!(
+        log.contains(&format!("cancelling job {old_job} (a new link started)")),
+        "{log}"
+    );
+    assert!(
+        log.contains(&format!("simulator pid {remote_sim} stopped")),
+        "{log}"
+    );
+    assert!(!process_exists(remote_sim));
+    paused.0.retain(|p| *p != remote_sim);
     let log = read(&link_log);
+    assert!(
+        log.contains("the worker cancelled the jobs of an earlier link"),
+        "{log}"
+    );
     let sums = link_summaries(&log);
     let last = sums.last().expect("the last link's summary");
     assert_eq!(last["end"], "ended", "{sums:?}");
@@ -700,6 +802,91 @@ fn a_partition_requeues_the_remote_probe_and_the_late_reply_is_discarded() {
     assert!(
         sums.iter().any(|s| s["end"] == "lost"),
         "the lost link's summary: {sums:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Remote job cancel: a worker that hears no link while it runs a job stops the job.
+///
+/// As in the partition test, the remote simulator is paused during a job of a probe (so the
+/// job cannot end by itself) and the veth is cut. The worker runs with a 2 s link deadline:
+/// it must cancel the job and stop that simulator (its process is gone) while the partition
+/// lasts, and start a fresh one. Healed, the campaign completes with the shared-memory run's
+/// probes bit for bit.
+#[test]
+fn a_remote_worker_that_loses_its_link_cancels_its_job() {
+    let tag = format!("{}c", std::process::id());
+    let PausedRun {
+        dir,
+        pair,
+        reference,
+        _agent,
+        agent_log,
+        out,
+        run,
+        mut paused,
+        remote_run,
+        probe,
+        job,
+        remote_sim,
+        ..
+    } = PausedRun::start(&tag, 22, &["--link-deadline-s", "2"]);
+
+    pair.cut();
+    let t_cut = Instant::now();
+    let log = wait_log(
+        &agent_log,
+        "the worker cancels its job",
+        Duration::from_secs(60),
+        |t| {
+            t.lines()
+                .any(|l| l.contains(&format!("job {job} (")) && l.contains(") cancelled ("))
+        },
+    );
+    let t_cancel = t_cut.elapsed();
+    let line = log
+        .lines()
+        .find(|l| l.contains(&format!("job {job} (")) && l.contains(") cancelled ("))
+        .unwrap()
+        .to_string();
+    eprintln!("{:.1} s after the cut: {line}", t_cancel.as_secs_f64());
+    assert!(line.contains("no link heard for"), "{line}");
+    assert!(
+        line.contains(&format!("simulator pid {remote_sim} stopped")),
+        "{line}"
+    );
+    // still cut off: the simulator is gone, a fresh one serves
+    assert!(
+        !process_exists(remote_sim),
+        "the cancelled job's simulator runs on"
+    );
+    let t0 = Instant::now();
+    let fresh = loop {
+        let pids = sim_pids(&remote_run);
+        if !pids.is_empty() {
+            break pids;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no fresh remote simulator"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(!fresh.contains(&remote_sim), "{fresh:?}");
+    paused.0.clear();
+
+    pair.heal();
+    let (ok, text) = run.finish(Duration::from_secs(300));
+    let s = summary(ok, &text);
+    assert!(s["worker_restarts"].as_u64().unwrap() >= 1, "{s}");
+    assert_eq!(probes(&out), reference, "with the job cancelled vs without");
+    let j = journal(&out).unwrap();
+    let attempts = j["entries"][&probe]["attempts"].as_array().unwrap();
+    assert!(
+        attempts
+            .iter()
+            .any(|a| a["worker"] == 1 && a["outcome"].as_str().unwrap().starts_with("worker died")),
+        "{probe}: {attempts:?}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -475,6 +475,9 @@ impl Worker {
         // the server may still be starting: resend until it is there
         let started = Instant::now();
         let pending = loop {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(JobError::Interrupted { worker });
+            }
             self.check_sim()?;
             let servers = self.client_servers();
             if servers > 0 {

@@ -8,6 +8,12 @@
 //! result detail are given back as the spec named them. The heartbeat (`job_progress`, every
 //! 200 ms) carries the running job's id and the simulator's progress; pings and heartbeats go
 //! on while a job runs (the job runs in a thread of its own).
+//!
+//! A running job is cancelled (interrupted, its simulator and servo stopped and started
+//! again) on a [`KIND_CANCEL`] request, which a link sends when it starts (anything then on the
+//! worker belongs to a link that is gone) or gives a job up, and when no link has been heard
+//! (`link_heartbeat` or a request) for [`AgentConfig::link_deadline`]: a worker cut off from
+//! its link does not run on with a job nobody waits for.
 
 use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -20,11 +26,12 @@ use anyhow::{Context as _, Result, anyhow};
 use dem_bus::jobs::{Job, PathRole};
 use dem_msgs::{JobStatus, wire};
 use dem_orchestrator::worker::{Answer, JobError, ServoArgs, Worker};
-use ros2_client::{Client, Publisher, RmwRequestId, Server};
+use ros2_client::{Client, Publisher, RmwRequestId, Server, Subscription};
 
 use super::{
-    CHECKPOINTS, ChunkReply, ChunkRequest, Dds, FileRef, HEARTBEAT, INLINE_MAX, KIND_PING, RESULTS,
-    WorkReply, WorkRequest, chunk_reply, fetch, parse_servo, write_atomic,
+    CHECKPOINTS, ChunkReply, ChunkRequest, Dds, FileRef, HEARTBEAT, INLINE_MAX, KIND_CANCEL,
+    KIND_PING, RESULTS, WorkReply, WorkRequest, chunk_reply, fetch, parse_cancel, parse_servo,
+    write_atomic,
 };
 
 /// Settings of a remote worker.
@@ -40,9 +47,17 @@ pub struct AgentConfig {
     pub bin_dir: PathBuf,
     /// Engine threads of the simulator.
     pub threads: usize,
+    /// A job runs and no link has been heard (its heartbeat, `link_heartbeat`) for this long:
+    /// the link is lost, and the job is cancelled (its simulator stopped).
+    pub link_deadline: Duration,
 }
 
-type JobOut = Result<Answer, JobError>;
+/// What the job thread gives back: the job's outcome and, for a cancelled job, how its
+/// simulator was stopped.
+struct JobOut {
+    out: Result<Answer, JobError>,
+    stopped: Option<String>,
+}
 
 /// What the DDS side does between polls: heartbeats, pings, queueing jobs, serving results.
 struct Background {
@@ -64,6 +79,12 @@ struct Background {
     /// Files served on `results` (the outputs of recent jobs), by digest.
     served: HashMap<String, Arc<Vec<u8>>>,
     counters: Counters,
+    /// The heartbeat of the link (whichever link serves this worker).
+    link_beat: Subscription<wire::JobProgress>,
+    /// When a link was last heard (its heartbeat, or a request).
+    last_link: Option<Instant>,
+    /// A cancel of the running job asked by a link, with its reason.
+    cancel_running: Option<String>,
 }
 
 #[derive(Debug, Default)]
@@ -71,6 +92,7 @@ struct Counters {
     jobs: u64,
     pings: u64,
     duplicates: u64,
+    cancelled: u64,
     chunks_in: u64,
     chunks_out: u64,
     cache_hits: u64,
@@ -81,6 +103,16 @@ impl Background {
         if let Some(sub) = &self.sim_progress {
             while let Ok(Some(s)) = sub.receive() {
                 self.last_sim_progress = Some(*s);
+            }
+        }
+        loop {
+            match self.link_beat.take() {
+                Ok(Some(_)) => self.last_link = Some(Instant::now()),
+                Ok(None) => break,
+                Err(e) => {
+                    eprintln!("dem-bridge worker: reading a link heartbeat: {e:?}");
+                    break;
+                }
             }
         }
         if self.last_beat.is_none_or(|t| t.elapsed() >= HEARTBEAT) {
@@ -125,9 +157,13 @@ impl Background {
             .receive_request()
             .map_err(|e| anyhow!("receiving a job request: {e:?}"))?
         {
+            self.last_link = Some(Instant::now());
             if req.kind == KIND_PING {
                 self.counters.pings += 1;
                 self.answer(id, reply(req.job_id, JobStatus::Ok, "pong"));
+            } else if req.kind == KIND_CANCEL {
+                let r = self.cancel(&req);
+                self.answer(id, r);
             } else if req.job_id == self.running
                 || self.queue.iter().any(|(_, q)| q.job_id == req.job_id)
             {
@@ -141,6 +177,44 @@ impl Background {
             }
         }
         Ok(())
+    }
+
+    /// A [`KIND_CANCEL`] request: queued jobs it names are answered as cancelled at once; the
+    /// running one is stopped by the main loop ([`Background::cancel_running`]).
+    fn cancel(&mut self, req: &WorkRequest) -> WorkReply {
+        let (target, reason) = match parse_cancel(&req.spec) {
+            Ok(c) => c,
+            Err(e) => return reply(req.job_id, JobStatus::Rejected, &format!("{e:#}")),
+        };
+        let mut cancelled = Vec::new();
+        let queued = std::mem::take(&mut self.queue);
+        for (id, q) in queued {
+            if target == 0 || q.job_id == target {
+                cancelled.push(q.job_id);
+                self.counters.cancelled += 1;
+                eprintln!(
+                    "dem-bridge worker: queued job {} cancelled ({reason})",
+                    q.job_id
+                );
+                let r = reply(
+                    q.job_id,
+                    JobStatus::Failed,
+                    &format!("cancelled on the worker before it ran: {reason}"),
+                );
+                self.answer(id, r);
+            } else {
+                self.queue.push_back((id, q));
+            }
+        }
+        if self.running != 0 && (target == 0 || target == self.running) {
+            cancelled.push(self.running);
+            self.cancel_running = Some(reason);
+        }
+        reply(
+            req.job_id,
+            JobStatus::Ok,
+            &serde_json::json!({ "cancelled": cancelled }).to_string(),
+        )
     }
 
     /// A detail longer than [`INLINE_MAX`] moves to a file served on `results`.
@@ -196,7 +270,7 @@ impl Cache {
 /// The job thread: the local simulator and servo, driven by the orchestrator's [`Worker`].
 fn job_thread(
     cfg: AgentConfig,
-    rx: mpsc::Receiver<(Job, ServoArgs)>,
+    rx: mpsc::Receiver<(Job, ServoArgs, Arc<AtomicBool>)>,
     tx: mpsc::Sender<JobOut>,
     up: mpsc::Sender<Result<()>>,
     stop: Arc<AtomicBool>,
@@ -212,14 +286,35 @@ fn job_thread(
             return;
         }
     };
-    while let Ok((job, servo)) = rx.recv() {
-        let out = worker.run_until(&job, &servo, &stop);
-        if let Err(JobError::WorkerDied { .. }) = &out
-            && let Err(e) = worker.restart()
-        {
-            eprintln!("dem-bridge worker: restarting the simulator: {e:#}");
+    while let Ok((job, servo, cancel)) = rx.recv() {
+        let out = worker.run_until(&job, &servo, &cancel);
+        let mut stopped = None;
+        match &out {
+            Err(JobError::WorkerDied { .. }) => {
+                if let Err(e) = worker.restart() {
+                    eprintln!("dem-bridge worker: restarting the simulator: {e:#}");
+                }
+            }
+            // cancelled (not the worker stopping): the simulator must not run on
+            Err(JobError::Interrupted { .. }) if !stop.load(Ordering::Relaxed) => {
+                let old = worker.sim_pid();
+                let t0 = Instant::now();
+                let restarted = worker.restart();
+                let text = format!(
+                    "simulator pid {} stopped in {:.1} s, {}",
+                    old.map_or("-".into(), |p| p.to_string()),
+                    t0.elapsed().as_secs_f64(),
+                    match (&restarted, worker.sim_pid()) {
+                        (Ok(()), Some(p)) => format!("restarted as pid {p}"),
+                        (Ok(()), None) => "not restarted".into(),
+                        (Err(e), _) => format!("not restarted: {e:#}"),
+                    }
+                );
+                stopped = Some(text);
+            }
+            _ => {}
         }
-        if tx.send(out).is_err() {
+        if tx.send(JobOut { out, stopped }).is_err() {
             break;
         }
     }
@@ -285,6 +380,11 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
     let jobs = dds.job_server(&cfg.name)?;
     let results = dds.chunk_server(&cfg.name, RESULTS)?;
     let checkpoints = dds.chunk_client(&cfg.name, CHECKPOINTS)?;
+    let link_topic = dds.link_heartbeat_topic(&cfg.name)?;
+    let link_beat = dds
+        .node
+        .create_subscription::<wire::JobProgress>(&link_topic, None)
+        .map_err(|e| anyhow!("creating the link heartbeat reader: {e:?}"))?;
     let topic = dds.progress_topic(&cfg.name)?;
     let progress = dds
         .node
@@ -292,7 +392,7 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
         .map_err(|e| anyhow!("creating the heartbeat writer: {e:?}"))?;
 
     // the job thread owns the simulator (iceoryx2 ports stay in the thread that made them)
-    let (job_tx, job_rx) = mpsc::channel::<(Job, ServoArgs)>();
+    let (job_tx, job_rx) = mpsc::channel::<(Job, ServoArgs, Arc<AtomicBool>)>();
     let (out_tx, out_rx) = mpsc::channel::<JobOut>();
     let (up_tx, up_rx) = mpsc::channel();
     let thread = {
@@ -326,16 +426,20 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
         queue: VecDeque::new(),
         served: HashMap::new(),
         counters: Counters::default(),
+        link_beat,
+        last_link: None,
+        cancel_running: None,
     };
     eprintln!(
         "dem-bridge worker: {} on DDS domain {}: rq/dem/{0}/jobsRequest, rt/dem/{0}/job_progress; \
-         simulator run {sim_run}, cache {}",
+         simulator run {sim_run}, cache {}; a job is cancelled when no link is heard for {:.1} s",
         cfg.name,
         cfg.domain_id,
-        cfg.cache.display()
+        cfg.cache.display(),
+        cfg.link_deadline.as_secs_f64()
     );
     eprintln!("dem-bridge worker: ready");
-    let mut current: Option<(RmwRequestId, WorkRequest, Prepared, Instant)> = None;
+    let mut current: Option<Current> = None;
     let result = loop {
         if stop.load(Ordering::Relaxed) {
             break Ok(());
@@ -343,21 +447,52 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
         if let Err(e) = bg.tick() {
             break Err(e);
         }
+        // a cancel asked by a link, or no link heard for the link deadline
+        let asked = bg.cancel_running.take();
+        if let Some(c) = current.as_mut().filter(|c| c.cancelled.is_none()) {
+            let silent = bg.last_link.map_or(Duration::ZERO, |t| t.elapsed());
+            let reason = asked.or_else(|| {
+                (silent > cfg.link_deadline).then(|| {
+                    format!(
+                        "no link heard for {:.1} s (link deadline {:.1} s)",
+                        silent.as_secs_f64(),
+                        cfg.link_deadline.as_secs_f64()
+                    )
+                })
+            });
+            if let Some(reason) = reason {
+                eprintln!(
+                    "dem-bridge worker: cancelling job {} ({reason})",
+                    c.req.job_id
+                );
+                c.cancel.store(true, Ordering::Relaxed);
+                c.cancelled = Some(reason);
+            }
+        }
         if current.is_none()
             && let Some((id, req)) = bg.queue.pop_front()
         {
             bg.counters.jobs += 1;
             bg.running = req.job_id;
+            bg.last_link = Some(Instant::now());
             match prepare(&cfg, &cache, &req, &checkpoints, &mut bg) {
                 Ok(p) => {
+                    let cancel = Arc::new(AtomicBool::new(false));
                     job_tx
-                        .send((p.job.clone(), p.servo.clone()))
+                        .send((p.job.clone(), p.servo.clone(), Arc::clone(&cancel)))
                         .context("the job thread has ended")?;
                     eprintln!(
                         "dem-bridge worker: job {} ({}) started",
                         req.job_id, req.kind
                     );
-                    current = Some((id, req, p, Instant::now()));
+                    current = Some(Current {
+                        id,
+                        req,
+                        prepared: p,
+                        t0: Instant::now(),
+                        cancel,
+                        cancelled: None,
+                    });
                 }
                 Err(e) => {
                     let r = bg.pack(reply(req.job_id, JobStatus::Rejected, &format!("{e:#}")));
@@ -371,8 +506,32 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
         if current.is_some() {
             match out_rx.try_recv() {
                 Ok(out) => {
-                    if let Some((id, req, p, t0)) = current.take() {
-                        let r = finish(&cache, &req, p, out, &mut bg);
+                    if let Some(Current {
+                        id,
+                        req,
+                        prepared: p,
+                        t0,
+                        cancelled,
+                        ..
+                    }) = current.take()
+                    {
+                        let r = match (&out.out, cancelled) {
+                            (Err(JobError::Interrupted { .. }), Some(reason)) => {
+                                bg.counters.cancelled += 1;
+                                let how = out.stopped.unwrap_or_default();
+                                eprintln!(
+                                    "dem-bridge worker: job {} ({}) cancelled ({reason}): {how}",
+                                    req.job_id, req.kind
+                                );
+                                let _ = std::fs::remove_dir_all(&p.scratch);
+                                bg.pack(reply(
+                                    req.job_id,
+                                    JobStatus::Failed,
+                                    &format!("cancelled on the worker: {reason}; {how}"),
+                                ))
+                            }
+                            _ => finish(&cache, &req, p, out.out, &mut bg),
+                        };
                         eprintln!(
                             "dem-bridge worker: job {} ({}) answered in {:.3} s: status {}{}",
                             req.job_id,
@@ -399,10 +558,25 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
         std::thread::sleep(Duration::from_millis(1));
     };
     stop.store(true, Ordering::Relaxed);
+    if let Some(c) = &current {
+        c.cancel.store(true, Ordering::Relaxed);
+    }
     drop(job_tx);
     let _ = thread.join();
     eprintln!("dem-bridge worker: counters {:?}", bg.counters);
     result
+}
+
+/// The job the worker runs.
+struct Current {
+    id: RmwRequestId,
+    req: WorkRequest,
+    prepared: Prepared,
+    t0: Instant,
+    /// Set to stop the job (read by the job thread's [`Worker::run_until`]).
+    cancel: Arc<AtomicBool>,
+    /// Why it was cancelled, once it was.
+    cancelled: Option<String>,
 }
 
 /// Fetches the missing inputs and maps the job's paths into the cache and a scratch directory.
@@ -506,7 +680,7 @@ fn finish(
     cache: &Cache,
     req: &WorkRequest,
     p: Prepared,
-    out: JobOut,
+    out: Result<Answer, JobError>,
     bg: &mut Background,
 ) -> WorkReply {
     let mut r = match out {

@@ -26,11 +26,11 @@ use std::time::{Duration, Instant};
 use anyhow::{Context as _, Result, anyhow, bail};
 use dem_bus::jobs::{Job, PathRole};
 use dem_msgs::{Header, JobStatus, wire};
-use ros2_client::{Client, Server, Subscription};
+use ros2_client::{Client, Publisher, Server, Subscription};
 
 use super::{
-    CHECKPOINTS, ChunkReply, ChunkRequest, Dds, FileRef, INLINE_MAX, KIND_PING, RESULTS, WorkReply,
-    WorkRequest, chunk_reply, fetch, write_atomic,
+    CHECKPOINTS, ChunkReply, ChunkRequest, Dds, FileRef, HEARTBEAT, INLINE_MAX, KIND_CANCEL,
+    KIND_PING, RESULTS, WorkReply, WorkRequest, chunk_reply, fetch, write_atomic,
 };
 pub use dem_orchestrator::worker::{LINK_LOST, LINK_UNREACHABLE};
 
@@ -78,10 +78,34 @@ struct Background {
     chunks_out: u64,
     /// The DDS job id of the job in hand (0: none).
     in_hand: u64,
+    /// The link's own heartbeat, which the worker watches.
+    beat: Publisher<wire::JobProgress>,
+    last_own_beat: Option<Instant>,
+    beat_sequence: u64,
+    /// Run id, named in the link's heartbeat.
+    run: String,
 }
 
 impl Background {
     fn tick(&mut self) -> Result<()> {
+        if self.last_own_beat.is_none_or(|t| t.elapsed() >= HEARTBEAT) {
+            self.last_own_beat = Some(Instant::now());
+            self.beat_sequence += 1;
+            let m = wire::JobProgress {
+                job_id: self.in_hand,
+                header: wire::Header {
+                    stamp_ns: Header::now(0, 0.0).stamp_ns,
+                    step: self.beat_sequence,
+                    time: 0.0,
+                },
+                fraction: 0.0,
+                steps_done: 0,
+                message: format!("link of run {}", self.run),
+            };
+            if let Err(e) = self.beat.publish(m) {
+                eprintln!("dem-bridge link: heartbeat: {e:?}");
+            }
+        }
         loop {
             match self.heartbeat.take() {
                 Ok(Some((m, _))) => {
@@ -184,6 +208,11 @@ impl Link {
             .node
             .create_subscription::<wire::JobProgress>(&topic, None)
             .map_err(|e| anyhow!("creating the heartbeat reader: {e:?}"))?;
+        let beat_topic = dds.link_heartbeat_topic(&cfg.worker)?;
+        let beat = dds
+            .node
+            .create_publisher::<wire::JobProgress>(&beat_topic, None)
+            .map_err(|e| anyhow!("creating the link's heartbeat writer: {e:?}"))?;
         let bg = Background {
             worker: cfg.worker.clone(),
             checkpoints,
@@ -194,6 +223,10 @@ impl Link {
             offered: HashMap::new(),
             chunks_out: 0,
             in_hand: 0,
+            beat,
+            last_own_beat: None,
+            beat_sequence: 0,
+            run: cfg.run.clone(),
         };
         Ok(Link {
             cfg,
@@ -275,8 +308,11 @@ impl Link {
                 bail!("stopped by a signal");
             }
             self.bg.tick()?;
-            if answered.is_some() && self.bg.last_beat.is_some() {
-                return answered.context("a ping was answered");
+            if let Some(rtt) = answered
+                && self.bg.last_beat.is_some()
+            {
+                self.cancel_earlier(stop)?;
+                return Ok(rtt);
             }
             if answered.is_none()
                 && sent.is_none_or(|(_, t)| t.elapsed() > Duration::from_millis(300))
@@ -295,6 +331,55 @@ impl Link {
             std::thread::sleep(Duration::from_millis(2));
         }
         Err(LinkEnd::Unreachable(self.cfg.worker.clone(), self.cfg.connect.as_secs_f64()).into())
+    }
+
+    /// A new link has no job in flight, so any job on the worker belongs to an earlier link
+    /// that is gone: it is cancelled ([`KIND_CANCEL`] with id 0) before the link serves.
+    fn cancel_earlier(&mut self, stop: &AtomicBool) -> Result<()> {
+        let id = self.next_id();
+        let spec = super::cancel_spec(0, "a new link started");
+        self.send(id, KIND_CANCEL, &spec, Vec::new())?;
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(5) {
+            if stop.load(Ordering::Relaxed) {
+                bail!("stopped by a signal");
+            }
+            self.bg.tick()?;
+            if let Some(r) = self.take_replies(&[id])? {
+                if r.detail.contains("[]") {
+                    eprintln!("dem-bridge link: nothing of an earlier link on the worker");
+                } else {
+                    eprintln!(
+                        "dem-bridge link: the worker cancelled the jobs of an earlier link: {}",
+                        r.detail
+                    );
+                }
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        eprintln!("dem-bridge link: the cancel of earlier jobs was not answered within 5 s");
+        Ok(())
+    }
+
+    /// Asks the worker to stop job `id` (best effort: the link is giving it up).
+    fn cancel(&mut self, id: u64, why: &str) {
+        let cid = self.next_id();
+        let out = self
+            .jobs
+            .send_request(WorkRequest {
+                job_id: cid,
+                kind: KIND_CANCEL,
+                spec: super::cancel_spec(id, why),
+                spec_file: Vec::new(),
+                servo: String::new(),
+                inputs: Vec::new(),
+            })
+            .map(|_| ());
+        match out {
+            Ok(()) => eprintln!("dem-bridge link: asked the worker to cancel job {id} ({cid})"),
+            Err(e) => eprintln!("dem-bridge link: cancelling job {id}: {e:?}"),
+        }
     }
 
     fn send(&mut self, job_id: u64, kind: u32, spec: &str, inputs: Vec<FileRef>) -> Result<()> {
@@ -351,6 +436,14 @@ impl Link {
         stop: &AtomicBool,
     ) -> Result<(JobStatus, String)> {
         let out = self.run_job_inner(job, label, stop);
+        if let Err(e) = &out
+            && (e.is::<LinkEnd>() || stop.load(Ordering::Relaxed))
+            && self.bg.in_hand != 0
+        {
+            // given up: the worker should not run on (it also cancels by itself when it
+            // hears no link)
+            self.cancel(self.bg.in_hand, "the link gave the job up");
+        }
         self.bg.in_hand = 0;
         if out.is_ok() {
             self.counters.jobs += 1;

@@ -80,6 +80,17 @@ pub const RESULTS: &str = "results";
 pub const PROGRESS: &str = "job_progress";
 /// [`WorkRequest::kind`] of a ping (answered at once, even while a job runs).
 pub const KIND_PING: u32 = 0;
+/// [`WorkRequest::kind`] of a cancel, whose `spec` is JSON `{"cancel": ID, "reason": TEXT}`:
+/// the worker stops job `ID` (its simulator is stopped and started again), or with `ID` 0
+/// whatever job it runs or has queued (a link sends that when it starts: any job then on the
+/// worker belongs to a link that is gone). Answered at once under the cancel's own `job_id`;
+/// the detail is JSON `{"cancelled": [ids]}`. Each cancelled job is also answered, with status
+/// `Failed` and a detail that starts `cancelled on the worker`.
+pub const KIND_CANCEL: u32 = 1000;
+/// The link's heartbeat topic: `/dem/<name>/link_heartbeat`, a `dem_msgs/JobProgress` every
+/// [`HEARTBEAT`] whose `job_id` is the job the link has in hand (0: none). A worker that hears
+/// no link for its link deadline while it runs a job cancels the job.
+pub const LINK_HEARTBEAT: &str = "link_heartbeat";
 /// Period of the worker's heartbeat.
 pub const HEARTBEAT: Duration = Duration::from_millis(200);
 
@@ -455,6 +466,21 @@ impl Dds {
             .map_err(|e| anyhow!("creating the DDS server of /dem/{worker}/{service}: {e:?}"))
     }
 
+    /// The link's heartbeat topic of worker `worker` ([`LINK_HEARTBEAT`]).
+    pub fn link_heartbeat_topic(
+        &mut self,
+        worker: &str,
+    ) -> Result<ros2_client::dds::rustdds::Topic> {
+        let name = Self::name(worker, LINK_HEARTBEAT)?;
+        self.node
+            .create_topic(
+                &name,
+                MessageTypeName::new(dem_msgs::PACKAGE, "JobProgress"),
+                &qos(8),
+            )
+            .map_err(|e| anyhow!("creating DDS topic rt/dem/{worker}/{LINK_HEARTBEAT}: {e:?}"))
+    }
+
     /// The heartbeat/progress topic of worker `worker`.
     pub fn progress_topic(&mut self, worker: &str) -> Result<ros2_client::dds::rustdds::Topic> {
         let name = Self::name(worker, PROGRESS)?;
@@ -466,6 +492,25 @@ impl Dds {
             )
             .map_err(|e| anyhow!("creating DDS topic rt/dem/{worker}/{PROGRESS}: {e:?}"))
     }
+}
+
+/// The spec of a [`KIND_CANCEL`] request: `{"cancel": ID, "reason": TEXT}`.
+pub fn cancel_spec(target: u64, reason: &str) -> String {
+    serde_json::json!({ "cancel": target, "reason": reason }).to_string()
+}
+
+/// Reads a [`KIND_CANCEL`] spec: (the job to cancel, 0 for any; the reason).
+pub fn parse_cancel(spec: &str) -> Result<(u64, String)> {
+    let v: serde_json::Value =
+        serde_json::from_str(spec).with_context(|| format!("cancel spec {spec:?}: not JSON"))?;
+    let target = v["cancel"].as_u64().ok_or_else(|| {
+        anyhow!("cancel spec field `cancel`: a job id (0..=2^64-1, 0 for any) is required ({spec})")
+    })?;
+    let reason = v["reason"]
+        .as_str()
+        .unwrap_or("no reason given")
+        .to_string();
+    Ok((target, reason))
 }
 
 /// The servo of a job, from the JSON of [`WorkRequest::servo`].
