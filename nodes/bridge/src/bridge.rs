@@ -161,6 +161,24 @@ fn ros_topic(node: &mut RosNode, run: &str, t: &Topic) -> Result<ros2_client::dd
     .map_err(|e| anyhow!("creating DDS topic rt{full}: {e:?}"))
 }
 
+/// Writes `m` to DDS, counting it as forwarded or as a write error (the first three logged).
+fn write<W: Serialize + std::fmt::Debug>(
+    publisher: &RosPublisher<W>,
+    m: W,
+    stats: &mut Stats,
+    full: &str,
+) {
+    match publisher.publish(m) {
+        Ok(()) => stats.forwarded += 1,
+        Err(e) => {
+            stats.write_errors += 1;
+            if stats.write_errors <= 3 {
+                eprintln!("dem-bridge: writing rt{full}: {e:?}");
+            }
+        }
+    }
+}
+
 /// iceoryx2 -> DDS.
 struct ToRos<T: Bridged> {
     topic: Topic,
@@ -195,15 +213,7 @@ impl<T: Bridged> ToRos<T> {
     }
 
     fn send(&mut self, m: &T, now: Instant) {
-        match self.publisher.publish(m.to_wire()) {
-            Ok(()) => self.stats.forwarded += 1,
-            Err(e) => {
-                self.stats.write_errors += 1;
-                if self.stats.write_errors <= 3 {
-                    eprintln!("dem-bridge: writing rt{}: {e:?}", self.full);
-                }
-            }
-        }
+        write(&self.publisher, m.to_wire(), &mut self.stats, &self.full);
         self.last_sent = Some(now);
     }
 }
@@ -360,8 +370,124 @@ macro_rules! by_kind {
             Kind::ServoInput => $make::<dem_msgs::ServoInput>($($args),*),
             Kind::ServoCommand => $make::<dem_msgs::ServoCommand>($($args),*),
             Kind::LifecycleCommand => $make::<dem_msgs::LifecycleCommand>($($args),*),
+            Kind::ParticleSnapshot => snapshot_to_ros($($args),*),
         }
     };
+}
+
+/// iceoryx2 -> DDS of the particle snapshot slices (`[ParticleRecord]` with a
+/// `SnapshotHeader`), down-sampled ([`config::Sampling`]) and rate-limited: the newest valid
+/// snapshot is kept, reduced to its sampled records, and sent when the interval allows.
+struct SnapshotToRos {
+    topic: Topic,
+    full: String,
+    sampling: config::Sampling,
+    sub: IoxSubscriber<Svc, [dem_msgs::ParticleRecord], dem_msgs::SnapshotHeader>,
+    publisher: RosPublisher<wire::ParticleSnapshot>,
+    pending: Option<wire::ParticleSnapshot>,
+    last_sent: Option<Instant>,
+    stats: Stats,
+}
+
+impl SnapshotToRos {
+    fn new(topic: &Topic, shared: &Shared, node: &mut RosNode) -> Result<Self> {
+        let full = topic.ros_name(&shared.run);
+        let sampling = topic
+            .sampling
+            .with_context(|| format!("{full}: a bulk topic without its down-sampling"))?;
+        let sub = ports::slice_pubsub_for::<dem_msgs::ParticleRecord>(
+            &shared.iox,
+            &shared.run,
+            &topic.name,
+        )?
+        .subscriber_builder()
+        .create()
+        .with_context(|| format!("subscribing to {full}"))?;
+        let t = ros_topic(node, &shared.run, topic)?;
+        let publisher = node
+            .create_publisher::<wire::ParticleSnapshot>(&t, None)
+            .map_err(|e| anyhow!("creating the DDS writer of rt{full}: {e:?}"))?;
+        Ok(SnapshotToRos {
+            topic: topic.clone(),
+            full,
+            sampling,
+            sub,
+            publisher,
+            pending: None,
+            last_sent: None,
+            stats: Stats::default(),
+        })
+    }
+}
+
+/// The down-sampled DDS form of a particle snapshot: the header and cell as they are, the
+/// records at [`config::Sampling::indices`].
+pub fn down_sample(
+    header: &dem_msgs::SnapshotHeader,
+    records: &[dem_msgs::ParticleRecord],
+    sampling: &config::Sampling,
+) -> wire::ParticleSnapshot {
+    wire::ParticleSnapshot {
+        header: (&header.header).into(),
+        cell_matrix: header.cell_matrix,
+        particles: sampling
+            .indices(records.len())
+            .map(|i| (&records[i]).into())
+            .collect(),
+    }
+}
+
+impl Pump for SnapshotToRos {
+    fn topic(&self) -> &Topic {
+        &self.topic
+    }
+
+    fn stats(&self) -> &Stats {
+        &self.stats
+    }
+
+    fn pump(&mut self, now: Instant, _shared: &mut Shared) -> Result<()> {
+        while let Some(sample) = self
+            .sub
+            .receive()
+            .with_context(|| format!("receiving {}", self.full))?
+        {
+            self.stats.received += 1;
+            let header = *sample.user_header();
+            let records = sample.payload();
+            if let Err(e) = header.validate_particles(records) {
+                self.stats.rejected += 1;
+                if self.stats.rejected <= 3 {
+                    eprintln!(
+                        "dem-bridge: not forwarding an invalid snapshot of {}: {e}",
+                        self.full
+                    );
+                }
+                continue;
+            }
+            if self
+                .pending
+                .replace(down_sample(&header, records, &self.sampling))
+                .is_some()
+            {
+                self.stats.rate_limited += 1;
+            }
+        }
+        let interval = self.topic.min_interval.unwrap_or_default();
+        if self
+            .last_sent
+            .is_none_or(|t| now.duration_since(t) >= interval)
+            && let Some(m) = self.pending.take()
+        {
+            write(&self.publisher, m, &mut self.stats, &self.full);
+            self.last_sent = Some(now);
+        }
+        Ok(())
+    }
+}
+
+fn snapshot_to_ros(t: &Topic, s: &Shared, n: &mut RosNode) -> Result<Box<dyn Pump>> {
+    Ok(Box::new(SnapshotToRos::new(t, s, n)?))
 }
 
 fn to_ros<T: Bridged>(t: &Topic, s: &Shared, n: &mut RosNode) -> Result<Box<dyn Pump>> {
@@ -521,4 +647,65 @@ pub fn run_until_signalled(config: Config) -> Result<()> {
         );
     }
     result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dem_msgs::{ParticleRecord, RosMessage, SnapshotHeader, SnapshotKind};
+
+    /// The down-sampled snapshot is what the sampling selects, and its CDR form (the one the
+    /// DDS writer sends, by the codec the MCAP recorder uses) decodes back to the same records.
+    #[test]
+    fn a_down_sampled_snapshot_round_trips_through_cdr() {
+        let n = 1000;
+        let records: Vec<ParticleRecord> = (0..n)
+            .map(|i| {
+                let x = i as f64;
+                ParticleRecord {
+                    x,
+                    y: -x / 3.0,
+                    vx: 0.1 * x,
+                    vy: 1e-9,
+                    omega: -0.5,
+                    radius: 0.5 + x / 4096.0,
+                    mass: 1.0 + x,
+                    fx: x.sin(),
+                    fy: x.cos(),
+                    torque: 1e-300 * x,
+                }
+            })
+            .collect();
+        let header = SnapshotHeader::new(
+            Header {
+                stamp_ns: 7,
+                step: 1234,
+                time: 0.1,
+            },
+            [30.0, 0.5, -0.5, 31.0],
+            SnapshotKind::Particles,
+            n as u32,
+        );
+        let sampling = config::Sampling {
+            stride: 4,
+            max_particles: Some(150),
+        };
+        let w = down_sample(&header, &records, &sampling);
+        assert_eq!(w.particles.len(), 143);
+        assert_eq!(w.header.step, 1234);
+        assert_eq!(w.cell_matrix, header.cell_matrix);
+        let owned = dem_msgs::ParticleSnapshot::try_from(w.clone()).unwrap();
+        let bytes = owned.to_cdr();
+        // the DDS writer serialises the wire form itself: the same bytes after the
+        // encapsulation header
+        let mut body = Vec::new();
+        cdr_encoding::to_writer::<_, byteorder::LittleEndian, _>(&mut body, &w).unwrap();
+        assert_eq!(&bytes[4..4 + body.len()], &body[..]);
+        let back = dem_msgs::ParticleSnapshot::from_cdr(&bytes).unwrap();
+        assert_eq!(back, owned);
+        assert_eq!(back.header.count, 143);
+        for (j, r) in back.particles.iter().enumerate() {
+            assert_eq!(*r, records[7 * j], "record {}", 7 * j);
+        }
+    }
 }

@@ -52,6 +52,45 @@ pub struct TopicConfig {
     pub depth: Option<usize>,
     /// `volatile` (default) or `transient_local`.
     pub durability: Option<Durability>,
+    /// `true`: the explicit opt-in that a bulk array (`ParticleSnapshot`) needs to cross; it
+    /// also needs `rate_hz` (at most [`MAX_BULK_RATE_HZ`]) and `stride` or `max_particles`.
+    pub bulk: Option<bool>,
+    /// Bulk topics: send every `stride`-th particle (records 0, stride, 2 stride, ...), 1 to
+    /// [`MAX_STRIDE`].
+    pub stride: Option<usize>,
+    /// Bulk topics: send at most this many particles, 1 to [`MAX_BULK_PARTICLES`]; the stride
+    /// grows (to `ceil(n / max_particles)`) when `stride` alone would send more.
+    pub max_particles: Option<usize>,
+}
+
+/// Highest `rate_hz` of a bulk topic.
+pub const MAX_BULK_RATE_HZ: f64 = 10.0;
+/// Highest `stride` of a bulk topic.
+pub const MAX_STRIDE: usize = 1_000_000;
+/// Highest `max_particles` of a bulk topic (80 bytes each on the wire).
+pub const MAX_BULK_PARTICLES: usize = 100_000;
+
+/// How a bulk topic is down-sampled: records `0, s, 2s, ...` with
+/// `s = max(stride, ceil(n / max_particles))`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sampling {
+    /// Every `stride`-th record (>= 1).
+    pub stride: usize,
+    /// At most this many records (>= 1), if given.
+    pub max_particles: Option<usize>,
+}
+
+impl Sampling {
+    /// The stride used for `n` records.
+    pub fn stride_for(&self, n: usize) -> usize {
+        let by_max = self.max_particles.map_or(1, |m| n.div_ceil(m.max(1)));
+        self.stride.max(by_max).max(1)
+    }
+
+    /// The indices of the records sent out of `n`.
+    pub fn indices(&self, n: usize) -> impl Iterator<Item = usize> {
+        (0..n).step_by(self.stride_for(n))
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -95,6 +134,8 @@ pub struct Topic {
     pub reliability: Reliability,
     pub depth: usize,
     pub durability: Durability,
+    /// The down-sampling of a bulk topic (`None` for the compact messages).
+    pub sampling: Option<Sampling>,
 }
 
 impl Topic {
@@ -189,6 +230,7 @@ fn check(file: FileConfig, run_arg: Option<&str>) -> Result<Config> {
             }
             Some(r) => bail!("{at}.rate_hz: {r} is out of range; allowed > 0 and <= 1e6"),
         };
+        let sampling = check_bulk(&at, kind, &t)?;
         let depth = t.depth.unwrap_or(DEFAULT_DEPTH);
         if !(1..=10_000).contains(&depth) {
             bail!("{at}.depth: {depth} is out of range; allowed 1 to 10000");
@@ -201,6 +243,7 @@ fn check(file: FileConfig, run_arg: Option<&str>) -> Result<Config> {
             reliability: t.reliability.unwrap_or(Reliability::Reliable),
             depth,
             durability: t.durability.unwrap_or(Durability::Volatile),
+            sampling,
         });
     }
     Ok(Config {
@@ -210,6 +253,65 @@ fn check(file: FileConfig, run_arg: Option<&str>) -> Result<Config> {
         poll: Duration::from_secs_f64(poll_ms / 1000.0),
         topics,
     })
+}
+
+/// The bulk settings of topic `t` (`at` names it in errors): required and checked for a bulk
+/// type, refused for the others.
+fn check_bulk(at: &str, kind: Kind, t: &TopicConfig) -> Result<Option<Sampling>> {
+    if !kind.bulk() {
+        for (field, given) in [
+            ("bulk", t.bulk.is_some()),
+            ("stride", t.stride.is_some()),
+            ("max_particles", t.max_particles.is_some()),
+        ] {
+            if given {
+                bail!(
+                    "{at}.{field}: only for a bulk topic (ParticleSnapshot); {} is a compact \
+                     message",
+                    kind.type_name()
+                );
+            }
+        }
+        return Ok(None);
+    }
+    if t.bulk != Some(true) {
+        bail!(
+            "{at}.bulk: {} is a bulk array (80 bytes a particle, every particle of the \
+             specimen); it crosses only on request: set `bulk = true`, with `rate_hz` (> 0 and \
+             <= {MAX_BULK_RATE_HZ}) and `stride` (1 to {MAX_STRIDE}) or `max_particles` (1 to \
+             {MAX_BULK_PARTICLES})",
+            kind.type_name()
+        );
+    }
+    match t.rate_hz {
+        Some(r) if r.is_finite() && r > 0.0 && r <= MAX_BULK_RATE_HZ => {}
+        Some(r) => bail!(
+            "{at}.rate_hz: {r} is out of range for a bulk topic; allowed > 0 and <= {MAX_BULK_RATE_HZ}"
+        ),
+        None => bail!(
+            "{at}.rate_hz: missing; a bulk topic needs a rate limit, > 0 and <= {MAX_BULK_RATE_HZ}"
+        ),
+    }
+    if let Some(s) = t.stride
+        && !(1..=MAX_STRIDE).contains(&s)
+    {
+        bail!("{at}.stride: {s} is out of range; allowed 1 to {MAX_STRIDE}");
+    }
+    if let Some(m) = t.max_particles
+        && !(1..=MAX_BULK_PARTICLES).contains(&m)
+    {
+        bail!("{at}.max_particles: {m} is out of range; allowed 1 to {MAX_BULK_PARTICLES}");
+    }
+    if t.stride.is_none() && t.max_particles.is_none() {
+        bail!(
+            "{at}.stride: missing; a bulk topic is down-sampled by `stride` (1 to {MAX_STRIDE}, \
+             1 sends every particle) and/or `max_particles` (1 to {MAX_BULK_PARTICLES})"
+        );
+    }
+    Ok(Some(Sampling {
+        stride: t.stride.unwrap_or(1),
+        max_particles: t.max_particles,
+    }))
 }
 
 /// A topic name relative to the run: name tokens separated by `/`.
@@ -307,5 +409,102 @@ mod tests {
             "run = \"r\"\nverbose = true\n[[topic]]\nname = \"events\"\ndirection = \"to_ros\"\n",
         );
         assert!(e.contains("verbose"), "{e}");
+    }
+
+    fn particles(extra: &str) -> String {
+        format!("run = \"r\"\n[[topic]]\nname = \"particles\"\ndirection = \"to_ros\"\n{extra}")
+    }
+
+    #[test]
+    fn a_bulk_topic_needs_the_opt_in_a_rate_and_a_down_sampling() {
+        let c = parse(
+            &particles("bulk = true\nrate_hz = 2\nmax_particles = 500\n"),
+            None,
+        )
+        .unwrap();
+        assert_eq!(c.topics[0].kind, Kind::ParticleSnapshot);
+        let s = c.topics[0].sampling.unwrap();
+        assert_eq!(
+            s,
+            Sampling {
+                stride: 1,
+                max_particles: Some(500)
+            }
+        );
+        let e = err(&particles("rate_hz = 2\nstride = 4\n"));
+        assert!(
+            e.contains("topic[0] `particles`.bulk") && e.contains("bulk = true"),
+            "{e}"
+        );
+        let e = err(&particles("bulk = false\nrate_hz = 2\nstride = 4\n"));
+        assert!(e.contains("`particles`.bulk"), "{e}");
+        let e = err(&particles("bulk = true\nstride = 4\n"));
+        assert!(
+            e.contains("`particles`.rate_hz: missing") && e.contains("<= 10"),
+            "{e}"
+        );
+        let e = err(&particles("bulk = true\nrate_hz = 50\nstride = 4\n"));
+        assert!(
+            e.contains("`particles`.rate_hz: 50") && e.contains("<= 10"),
+            "{e}"
+        );
+        let e = err(&particles("bulk = true\nrate_hz = 2\n"));
+        assert!(e.contains("`particles`.stride: missing"), "{e}");
+        let e = err(&particles("bulk = true\nrate_hz = 2\nstride = 0\n"));
+        assert!(
+            e.contains("`particles`.stride: 0") && e.contains("1 to 1000000"),
+            "{e}"
+        );
+        let e = err(&particles("bulk = true\nrate_hz = 2\nmax_particles = 0\n"));
+        assert!(
+            e.contains("`particles`.max_particles: 0") && e.contains("1 to 100000"),
+            "{e}"
+        );
+        let e = err(&particles(
+            "bulk = true\nrate_hz = 2\nmax_particles = 100001\n",
+        ));
+        assert!(e.contains("`particles`.max_particles: 100001"), "{e}");
+        let e = err(
+            "run = \"r\"\n[[topic]]\nname = \"cell_state\"\ndirection = \"to_ros\"\nstride = 2\n",
+        );
+        assert!(
+            e.contains("`cell_state`.stride: only for a bulk topic"),
+            "{e}"
+        );
+        let e = err(
+            "run = \"r\"\n[[topic]]\nname = \"particles\"\ndirection = \"from_ros\"\nbulk = true\n",
+        );
+        assert!(e.contains(".direction"), "{e}");
+    }
+
+    #[test]
+    fn down_sampling_takes_every_stride_th_record_and_caps_the_count() {
+        let s = Sampling {
+            stride: 4,
+            max_particles: None,
+        };
+        assert_eq!(s.indices(10).collect::<Vec<_>>(), [0, 4, 8]);
+        // max_particles raises the stride: ceil(1000 / 150) = 7 > 4
+        let s = Sampling {
+            stride: 4,
+            max_particles: Some(150),
+        };
+        assert_eq!(s.stride_for(1000), 7);
+        let idx: Vec<usize> = s.indices(1000).collect();
+        assert_eq!(idx.len(), 143);
+        assert_eq!(idx[1], 7);
+        assert!(idx.len() <= 150);
+        // the stride wins when it sends fewer
+        let s = Sampling {
+            stride: 10,
+            max_particles: Some(500),
+        };
+        assert_eq!(s.indices(1000).count(), 100);
+        let s = Sampling {
+            stride: 1,
+            max_particles: Some(3),
+        };
+        assert_eq!(s.indices(7).collect::<Vec<_>>(), [0, 3, 6]);
+        assert_eq!(s.indices(0).count(), 0);
     }
 }

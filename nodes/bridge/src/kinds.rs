@@ -1,5 +1,6 @@
-//! The `dem_msgs` types the bridge carries: the compact fixed-size messages. The bulk snapshot
-//! slices (particles, contacts) stay on shared memory.
+//! The `dem_msgs` types the bridge carries: the compact fixed-size messages, and on request
+//! (`bulk = true` in the topic's configuration, down-sampled and rate-limited) the particle
+//! snapshot. The contact slices stay on shared memory.
 
 use dem_msgs::topics;
 
@@ -40,6 +41,7 @@ kinds! {
     ServoInput = topics::SERVO_INPUT, from_ros: false;
     ServoCommand = topics::SERVO_COMMAND, from_ros: false;
     LifecycleCommand = topics::SERVO_LIFECYCLE, from_ros: true;
+    ParticleSnapshot = topics::PARTICLES, from_ros: false;
 }
 
 impl Kind {
@@ -77,6 +79,11 @@ impl Kind {
             .map(|k| k.type_name())
             .collect::<Vec<_>>()
             .join(", ")
+    }
+
+    /// Whether it is a bulk array (a slice on shared memory), bridged only on request.
+    pub const fn bulk(self) -> bool {
+        matches!(self, Kind::ParticleSnapshot)
     }
 
     /// The DDS type name: `dem_msgs::msg::dds_::CellState_`.

@@ -320,6 +320,64 @@ fn cell_state(k: u64) -> CellState {
     }
 }
 
+/// Calls `publish(k)` for k = 1, 2, ... every `period` until the Python reader ends (it has
+/// read what it waits for); fails after `timeout`.
+fn publish_until_read(
+    reader: &mut Proc,
+    bridge: &Proc,
+    period: Duration,
+    timeout: Duration,
+    mut publish: impl FnMut(u64),
+) {
+    let t0 = Instant::now();
+    for k in 1u64.. {
+        publish(k);
+        std::thread::sleep(period);
+        if reader.child.try_wait().unwrap().is_some() {
+            return;
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "the reader got too few samples:\n{}\n{}",
+            reader.dump(),
+            bridge.dump()
+        );
+    }
+}
+
+/// Waits for the Python reader to end, and its samples with their arrival times (at least
+/// `count`).
+fn read_samples(reader: &mut Proc, bridge: &Proc, count: usize) -> Vec<(serde_json::Value, f64)> {
+    let status = reader.wait_exit(Duration::from_secs(5));
+    assert!(status.success(), "{}\n{}", reader.dump(), bridge.dump());
+    let samples: Vec<(serde_json::Value, f64)> = reader
+        .json_lines()
+        .into_iter()
+        .filter_map(|v| Some((v.get("sample")?.clone(), v.get("t")?.as_f64()?)))
+        .collect();
+    assert!(samples.len() >= count, "{}", reader.dump());
+    samples
+}
+
+/// Mean interval between the arrivals of `samples`, seconds.
+fn mean_interval(samples: &[(serde_json::Value, f64)]) -> f64 {
+    let span = samples.last().map_or(0.0, |s| s.1) - samples.first().map_or(0.0, |s| s.1);
+    span / (samples.len().max(2) - 1) as f64
+}
+
+/// Stops the bridge (it must exit cleanly) and returns its counters line of `topic_dir`
+/// (`cell_state ToRos`).
+fn stop_and_stats(bridge: &mut Proc, topic_dir: &str) -> String {
+    let status = bridge.stop();
+    assert!(status.success(), "{}", bridge.dump());
+    bridge
+        .err_lines
+        .iter()
+        .find(|l| l.contains(topic_dir))
+        .cloned()
+        .unwrap_or_default()
+}
+
 fn json_f64s(v: &serde_json::Value) -> Vec<f64> {
     v.as_array()
         .unwrap()
@@ -361,36 +419,22 @@ fn cyclone_subscriber_receives_bridged_cell_states() {
         "[[topic]]\nname = \"cell_state\"\ndirection = \"to_ros\"\nrate_hz = 50\ndepth = 50\n",
     );
     // publish at ~200 Hz until the reader has enough; every 7th is invalid (NaN stress)
-    let t0 = Instant::now();
-    let mut k = 1u64;
     let mut invalid_steps = Vec::new();
-    loop {
-        let mut m = cell_state(k);
-        if k.is_multiple_of(7) {
-            m.stress[1] = f64::NAN;
-            invalid_steps.push(m.header.step);
-        }
-        publisher.send_copy(m).unwrap();
-        k += 1;
-        std::thread::sleep(Duration::from_millis(5));
-        if reader.child.try_wait().unwrap().is_some() {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "the reader got too few samples:\n{}\n{}",
-            reader.dump(),
-            bridge.dump()
-        );
-    }
-    let status = reader.wait_exit(Duration::from_secs(5));
-    assert!(status.success(), "{}\n{}", reader.dump(), bridge.dump());
-    let samples: Vec<(serde_json::Value, f64)> = reader
-        .json_lines()
-        .into_iter()
-        .filter_map(|v| Some((v.get("sample")?.clone(), v.get("t")?.as_f64()?)))
-        .collect();
-    assert!(samples.len() >= count, "{}", reader.dump());
+    publish_until_read(
+        &mut reader,
+        &bridge,
+        Duration::from_millis(5),
+        Duration::from_secs(30),
+        |k| {
+            let mut m = cell_state(k);
+            if k.is_multiple_of(7) {
+                m.stress[1] = f64::NAN;
+                invalid_steps.push(m.header.step);
+            }
+            publisher.send_copy(m).unwrap();
+        },
+    );
+    let samples = read_samples(&mut reader, &bridge, count);
     for (s, _) in &samples {
         let step = s["header"]["step"].as_u64().unwrap();
         assert!(
@@ -419,17 +463,9 @@ fn cyclone_subscriber_receives_bridged_cell_states() {
         assert_eq!(s["contacts"].as_u64(), Some(u64::from(want.contacts)));
     }
     // the rate limit: 50 Hz while ~200 Hz are published
-    let span = samples.last().unwrap().1 - samples[0].1;
-    let mean = span / (samples.len() - 1) as f64;
+    let mean = mean_interval(&samples);
     assert!(mean > 0.014, "mean interval {mean} s under a 50 Hz limit");
-    let status = bridge.stop();
-    assert!(status.success(), "{}", bridge.dump());
-    let stats = bridge
-        .err_lines
-        .iter()
-        .find(|l| l.contains("cell_state ToRos"))
-        .cloned()
-        .unwrap_or_default();
+    let stats = stop_and_stats(&mut bridge, "cell_state ToRos");
     assert!(
         stats.contains("rate-limited") && !stats.contains("refused 0,"),
         "{stats}"
@@ -667,5 +703,147 @@ fn malformed_dds_samples_are_refused_with_the_field_named() {
     assert!(
         stats.contains("forwarded 1,") && stats.contains("refused 6,"),
         "{stats}"
+    );
+}
+
+/// Disk `i` of snapshot `k`: every field a distinct, exactly representable value.
+fn particle(k: u64, i: usize) -> dem_msgs::ParticleRecord {
+    let (x, f) = (i as f64, k as f64);
+    dem_msgs::ParticleRecord {
+        x: x + 0.5 * f,
+        y: 2.0 * x - 0.25,
+        vx: 1e-3 * x,
+        vy: -1e-3 * f,
+        omega: 0.125 * x,
+        radius: 0.5 + (i % 7) as f64 / 16.0,
+        mass: 1.0 + x / 1024.0,
+        fx: -x,
+        fy: f,
+        torque: x * f / 8.0,
+    }
+}
+
+/// (d) Bulk particle arrays on request: a particle snapshot topic mapped with `bulk = true`,
+/// `stride = 4`, `max_particles = 150` and `rate_hz = 5`. Snapshots of 1000 disks published on
+/// iceoryx2 at ~40 Hz reach a Cyclone subscriber (the IDL of
+/// `dem_msgs::msg::dds_::ParticleSnapshot_`, a sequence of `ParticleRecord_`) as 143 disks
+/// (stride ceil(1000 / 150) = 7 beats 4: records 0, 7, ..., 994), every field of every disk
+/// equal to the published one, no faster than 5 Hz; an invalid snapshot (a disk of radius
+/// NaN) is not forwarded.
+#[test]
+fn cyclone_subscriber_receives_down_sampled_particle_snapshots() {
+    use dem_msgs::{SnapshotHeader, SnapshotKind};
+    use iceoryx2::prelude::AllocationStrategy;
+    require_cyclonedds();
+    let ns = Netns::new();
+    let run = unique_run("d");
+    let n = 1000;
+    let node = ports::node(&format!("test_pub_{run}")).unwrap();
+    let service =
+        ports::slice_pubsub::<dem_msgs::ParticleRecord>(&node, &run, "particles").unwrap();
+    let publisher = service
+        .publisher_builder()
+        .initial_max_slice_len(n)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .unwrap();
+    let count = 4;
+    let mut reader = python(
+        &ns,
+        &[
+            "read",
+            "--topic",
+            &format!("rt/dem/{run}/particles"),
+            "--type",
+            "ParticleSnapshot",
+            "--count",
+            &count.to_string(),
+            "--timeout",
+            "40",
+        ],
+    );
+    reader.wait_line("\"ready\"", Duration::from_secs(15));
+    let mut bridge = start_bridge(
+        &ns,
+        &run,
+        "[[topic]]\nname = \"particles\"\ndirection = \"to_ros\"\nbulk = true\nstride = 4\n\
+         max_particles = 150\nrate_hz = 5\ndepth = 20\n",
+    );
+    let mut invalid_steps = Vec::new();
+    publish_until_read(
+        &mut reader,
+        &bridge,
+        Duration::from_millis(25),
+        Duration::from_secs(45),
+        |k| {
+            let mut records: Vec<_> = (0..n).map(|i| particle(k, i)).collect();
+            if k.is_multiple_of(5) {
+                // a disk that is not sampled: the whole snapshot is still refused
+                records[3].radius = f64::NAN;
+                invalid_steps.push(100 * k);
+            }
+            let header = SnapshotHeader::new(
+                Header {
+                    stamp_ns: 5_000 + k,
+                    step: 100 * k,
+                    time: 0.5 * k as f64,
+                },
+                [40.0, 0.125, -0.25, 40.0 + k as f64 / 64.0],
+                SnapshotKind::Particles,
+                n as u32,
+            );
+            let mut sample = publisher.loan_slice_uninit(n).unwrap();
+            *sample.user_header_mut() = header;
+            sample.write_from_fn(|i| records[i]).send().unwrap();
+        },
+    );
+    let samples = read_samples(&mut reader, &bridge, count);
+    for (s, _) in &samples {
+        let step = s["header"]["step"].as_u64().unwrap();
+        assert!(
+            !invalid_steps.contains(&step),
+            "invalid snapshot forwarded: step {step}"
+        );
+        let k = step / 100;
+        assert_eq!(s["header"]["stamp_ns"].as_u64(), Some(5_000 + k));
+        assert_eq!(s["header"]["time"].as_f64(), Some(0.5 * k as f64));
+        assert_eq!(
+            json_f64s(&s["cell_matrix"]),
+            [40.0, 0.125, -0.25, 40.0 + k as f64 / 64.0]
+        );
+        let disks = s["particles"].as_array().unwrap();
+        assert_eq!(disks.len(), 143, "1000 disks at stride 7");
+        for (j, d) in disks.iter().enumerate() {
+            let want = particle(k, 7 * j);
+            let got = [
+                "x", "y", "vx", "vy", "omega", "radius", "mass", "fx", "fy", "torque",
+            ]
+            .map(|f| d[f].as_f64().unwrap());
+            let want = [
+                want.x,
+                want.y,
+                want.vx,
+                want.vy,
+                want.omega,
+                want.radius,
+                want.mass,
+                want.fx,
+                want.fy,
+                want.torque,
+            ];
+            assert_eq!(got, want, "snapshot {k}, disk {j} (record {})", 7 * j);
+        }
+    }
+    // the rate limit: 5 Hz while ~40 Hz are published
+    let mean = mean_interval(&samples);
+    assert!(mean > 0.15, "mean interval {mean} s under a 5 Hz limit");
+    let stats = stop_and_stats(&mut bridge, "particles ToRos");
+    assert!(
+        stats.contains("rate-limited") && !stats.contains("refused 0,"),
+        "{stats}"
+    );
+    eprintln!(
+        "{} snapshots received, mean interval {mean:.3} s; {stats}",
+        samples.len()
     );
 }

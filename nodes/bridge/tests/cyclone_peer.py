@@ -5,7 +5,7 @@ The IDL of the dem_msgs types is written out here by hand, as a ROS 2 peer would
 from the .msg files: typename `dem_msgs::msg::dds_::<Type>_`, final extensibility, XCDR1.
 
 Modes (one JSON object per line on stdout; `{"ready": ...}` once the entities exist):
-  read --topic T --type CellState|Event --count N --timeout S
+  read --topic T --type CellState|Event|ParticleSnapshot --count N --timeout S
   lifecycle --run R --node NAME --command TRANSITION:AT_STEP:SEQ [...] --timeout S
       publishes each command and waits for the servo's answer (Event code 16/17 naming SEQ)
       on rt/dem/R/events
@@ -80,6 +80,29 @@ class LifecycleCommand(IdlStruct, typename="dem_msgs::msg::dds_::LifecycleComman
     sequence: uint64
 
 
+@dataclass
+@annotate.final
+class ParticleRecord(IdlStruct, typename="dem_msgs::msg::dds_::ParticleRecord_"):
+    x: float64
+    y: float64
+    vx: float64
+    vy: float64
+    omega: float64
+    radius: float64
+    mass: float64
+    fx: float64
+    fy: float64
+    torque: float64
+
+
+@dataclass
+@annotate.final
+class ParticleSnapshot(IdlStruct, typename="dem_msgs::msg::dds_::ParticleSnapshot_"):
+    header: Header
+    cell_matrix: array[float64, 4]
+    particles: sequence[ParticleRecord]
+
+
 # The same type name with a field missing / a field too many: a peer with another definition.
 @dataclass
 @annotate.final
@@ -126,7 +149,12 @@ class ParticipantEntitiesInfo(
     node_entities_info_seq: sequence[NodeEntitiesInfo]
 
 
-TYPES = {"CellState": CellState, "Event": Event, "LifecycleCommand": LifecycleCommand}
+TYPES = {
+    "CellState": CellState,
+    "Event": Event,
+    "LifecycleCommand": LifecycleCommand,
+    "ParticleSnapshot": ParticleSnapshot,
+}
 
 
 def qos(depth=50):
@@ -150,7 +178,7 @@ def plain(sample):
         if isinstance(v, Header):
             v = plain(v)
         elif isinstance(v, (list, tuple)):
-            v = list(v)
+            v = [plain(x) if hasattr(x, "__dataclass_fields__") else x for x in v]
         out[name] = v
     return out
 
