@@ -82,6 +82,10 @@ enum Command {
         /// Stop when the parent process exits.
         #[arg(long)]
         exit_with_parent: bool,
+        /// Ask the worker for its simulator's cell_state, events and job_progress and publish
+        /// them on the iceoryx2 topics of RUN (the orchestrator passes it when it records).
+        #[arg(long)]
+        telemetry: bool,
     },
     /// Measure the job round trip to a remote worker: N pings (a job answered at once).
     Ping {
@@ -154,6 +158,7 @@ fn main() -> Result<()> {
             connect_s,
             servo,
             exit_with_parent,
+            telemetry,
         } => {
             use dem_bridge::remote::link::{self, LINK_LOST, LINK_UNREACHABLE, LinkEnd};
             dem_bridge::remote::parse_servo(&servo).context("--servo")?;
@@ -165,6 +170,7 @@ fn main() -> Result<()> {
                 connect: check_seconds("connect-s", connect_s, 0.1, 36000.0)?,
                 servo,
                 exit_with_parent,
+                telemetry,
             };
             match link::run(cfg) {
                 Ok(()) => Ok(()),
@@ -194,6 +200,7 @@ fn main() -> Result<()> {
                 connect: Duration::from_secs(30),
                 servo: String::new(),
                 exit_with_parent: false,
+                telemetry: false,
             })?;
             link.connect(&stop)?;
             let mut times = Vec::with_capacity(count);

@@ -157,6 +157,17 @@ fn two_namespaces() -> Pair {
 }
 
 fn campaign(dir: &Path, name: &str, local: usize, remote: Option<(&str, u16)>) -> PathBuf {
+    campaign_with(dir, name, local, remote, false)
+}
+
+/// [`campaign`], recording each worker's topics into `mcap/` if `record`.
+fn campaign_with(
+    dir: &Path,
+    name: &str,
+    local: usize,
+    remote: Option<(&str, u16)>,
+    record: bool,
+) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     let remote = remote
         .map(|(w, d)| {
@@ -185,7 +196,7 @@ levels = [1, 2]
 [run]
 workers = {local}
 oversubscribe = true
-record = false
+record = {record}
 {remote}"#
     );
     let path = dir.join(format!("{name}.toml"));
@@ -888,5 +899,75 @@ fn a_remote_worker_that_loses_its_link_cancels_its_job() {
             .any(|a| a["worker"] == 1 && a["outcome"].as_str().unwrap().starts_with("worker died")),
         "{probe}: {attempts:?}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The recorder's summary (its last JSON line, with `messages` per topic) in `log`.
+fn recorder_summary(log: &Path) -> Value {
+    read(log)
+        .lines()
+        .rev()
+        .find_map(|l| {
+            serde_json::from_str::<Value>(l)
+                .ok()
+                .filter(|v| v.get("messages").is_some())
+        })
+        .unwrap_or_else(|| panic!("no recorder summary in {}:\n{}", log.display(), read(log)))
+}
+
+/// Remote topics in the orchestrator's MCAP: a recording campaign with a remote worker. The
+/// link asks the worker for its simulator's `cell_state`, `events` and `job_progress`, and
+/// publishes them on the iceoryx2 topics of the remote worker's run, where the orchestrator's
+/// recorder of that worker records them: its MCAP holds the remote simulator's messages.
+#[test]
+fn a_remote_workers_topics_are_in_the_campaign_mcap() {
+    let tag = format!("{}r", std::process::id());
+    let dir = std::env::temp_dir().join(format!("dem_scale_out_{tag}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let pair = two_namespaces();
+    let worker = format!("w{tag}");
+    let domain = 23;
+    let _agent = agent(&pair.b, &dir, &worker, domain);
+    let name = format!("so{tag}d");
+    let out = dir.join(format!("out_{name}"));
+    let mut cmd = pair.a.command(binaries());
+    cmd.arg(campaign_with(&dir, &name, 1, Some((&worker, domain)), true))
+        .arg("--quiet");
+    let (ok, text) = spawn(cmd, None).finish(Duration::from_secs(300));
+    summary(ok, &text);
+    let j = journal(&out).unwrap();
+    let remote_jobs = done_on(&j, 1);
+    assert!(
+        !remote_jobs.is_empty(),
+        "the remote worker ran nothing: {j}"
+    );
+    let remote = recorder_summary(&out.join(format!("logs/{name}_w1.recorder.log")));
+    let local = recorder_summary(&out.join(format!("logs/{name}_w0.recorder.log")));
+    eprintln!("remote worker's recording: {remote}\nlocal worker's recording: {local}");
+    let count = |v: &Value, topic: &str| v["messages"][topic].as_u64().unwrap_or(0);
+    for topic in ["cell_state", "job_progress"] {
+        assert!(
+            count(&remote, topic) > 0,
+            "no remote {topic} recorded: {remote}"
+        );
+    }
+    let file = PathBuf::from(remote["file"].as_str().unwrap());
+    assert!(
+        std::fs::metadata(&file).is_ok_and(|m| m.len() > 0),
+        "{}",
+        file.display()
+    );
+    // what the links published is what the recorder could record
+    let link_log = read(&out.join(format!("logs/{name}_w1.link.log")));
+    let published: u64 = link_summaries(&link_log)
+        .iter()
+        .map(|s| s["telemetry"]["cell_state"].as_u64().unwrap_or(0))
+        .sum();
+    assert!(
+        published >= count(&remote, "cell_state"),
+        "{published} published, {remote}"
+    );
+    eprintln!("link summaries: {:?}", link_summaries(&link_log));
     let _ = std::fs::remove_dir_all(&dir);
 }

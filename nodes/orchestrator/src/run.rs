@@ -508,9 +508,8 @@ pub fn run_campaign(r: &Resolved, opts: &Options, stop: Arc<AtomicBool>) -> Resu
             Some(remote) => Transport::Dds(remote.clone()),
             None => Transport::SharedMemory,
         };
-        let local = transport == Transport::SharedMemory;
-        // a remote worker's topics are on its own host
-        let record = (r.record && local).then(|| layout.mcap(&format!("{}_w{k}", r.name)));
+        // a remote worker's link publishes its simulator's topics on this worker's run
+        let record = r.record.then(|| layout.mcap(&format!("{}_w{k}", r.name)));
         let remote_servo = remote_servo.clone();
         let (tx, rx) = mpsc::channel();
         let res = res_tx.clone();

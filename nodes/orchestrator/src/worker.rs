@@ -300,6 +300,11 @@ impl Worker {
             .to_string(),
             "--exit-with-parent".into(),
         ];
+        let mut args = args;
+        if self.record.is_some() {
+            // the remote simulator's topics come to this run's topics, for the recorder
+            args.push("--telemetry".into());
+        }
         let log = self.log_dir.join(format!("{}.link.log", self.run));
         self.sim = Some(spawn(&self.bin_dir.join("dem-bridge"), &args, &log)?);
         self.servo_args = Some(s.clone());

@@ -85,6 +85,82 @@ struct Background {
     last_link: Option<Instant>,
     /// A cancel of the running job asked by a link, with its reason.
     cancel_running: Option<String>,
+    /// The simulator's topics forwarded on DDS (made at the first job that asks).
+    telemetry: Option<Telemetry>,
+    /// Whether the running job asked for them.
+    forwarding: bool,
+}
+
+/// The simulator's `cell_state` and `events` (iceoryx2 readers) and the DDS writers of the
+/// [`super::TELEMETRY`] topics; `job_progress` comes from [`Background::sim_progress`].
+struct Telemetry {
+    cell_state:
+        iceoryx2::port::subscriber::Subscriber<dem_bus::ports::Svc, dem_msgs::CellState, ()>,
+    events: iceoryx2::port::subscriber::Subscriber<dem_bus::ports::Svc, dem_msgs::Event, ()>,
+    cell_state_out: Publisher<wire::CellState>,
+    events_out: Publisher<wire::Event>,
+    job_progress_out: Publisher<wire::JobProgress>,
+    forwarded: u64,
+}
+
+impl Telemetry {
+    fn new(
+        dds: &mut Dds,
+        iox: &iceoryx2::prelude::Node<dem_bus::ports::Svc>,
+        name: &str,
+        sim_run: &str,
+    ) -> Result<Telemetry> {
+        let mut topics = Vec::new();
+        for (topic, ty) in super::TELEMETRY {
+            topics.push(dds.telemetry_topic(name, topic, ty)?);
+        }
+        let writer_err = |e| anyhow!("creating a writer of the simulator's topics: {e:?}");
+        Ok(Telemetry {
+            cell_state: dem_bus::ports::pubsub::<dem_msgs::CellState>(
+                iox,
+                sim_run,
+                dem_msgs::topics::CELL_STATE,
+            )?
+            .subscriber_builder()
+            .create()
+            .context("subscribing to the simulator's cell_state")?,
+            events: dem_bus::ports::pubsub::<dem_msgs::Event>(
+                iox,
+                sim_run,
+                dem_msgs::topics::EVENTS,
+            )?
+            .subscriber_builder()
+            .create()
+            .context("subscribing to the simulator's events")?,
+            cell_state_out: dds
+                .node
+                .create_publisher(&topics[0], None)
+                .map_err(writer_err)?,
+            events_out: dds
+                .node
+                .create_publisher(&topics[1], None)
+                .map_err(writer_err)?,
+            job_progress_out: dds
+                .node
+                .create_publisher(&topics[2], None)
+                .map_err(writer_err)?,
+            forwarded: 0,
+        })
+    }
+
+    /// Forwards (or, when `on` is false, drops) what the simulator published.
+    fn tick(&mut self, on: bool) {
+        while let Ok(Some(s)) = self.cell_state.receive() {
+            if on && self.cell_state_out.publish((&*s).into()).is_ok() {
+                self.forwarded += 1;
+            }
+        }
+        while let Ok(Some(s)) = self.events.receive() {
+            if on && self.events_out.publish((&*s).into()).is_ok() {
+                self.forwarded += 1;
+            }
+        }
+    }
 }
 
 #[derive(Debug, Default)]
@@ -103,7 +179,16 @@ impl Background {
         if let Some(sub) = &self.sim_progress {
             while let Ok(Some(s)) = sub.receive() {
                 self.last_sim_progress = Some(*s);
+                if self.forwarding
+                    && let Some(t) = &mut self.telemetry
+                    && t.job_progress_out.publish((&*s).into()).is_ok()
+                {
+                    t.forwarded += 1;
+                }
             }
+        }
+        if let Some(t) = &mut self.telemetry {
+            t.tick(self.forwarding);
         }
         loop {
             match self.link_beat.take() {
@@ -429,6 +514,8 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
         link_beat,
         last_link: None,
         cancel_running: None,
+        telemetry: None,
+        forwarding: false,
     };
     eprintln!(
         "dem-bridge worker: {} on DDS domain {}: rq/dem/{0}/jobsRequest, rt/dem/{0}/job_progress; \
@@ -475,6 +562,13 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
             bg.counters.jobs += 1;
             bg.running = req.job_id;
             bg.last_link = Some(Instant::now());
+            if req.telemetry && bg.telemetry.is_none() {
+                match Telemetry::new(&mut dds, &iox, &cfg.name, &sim_run) {
+                    Ok(t) => bg.telemetry = Some(t),
+                    Err(e) => eprintln!("dem-bridge worker: no telemetry: {e:#}"),
+                }
+            }
+            bg.forwarding = req.telemetry;
             match prepare(&cfg, &cache, &req, &checkpoints, &mut bg) {
                 Ok(p) => {
                     let cancel = Arc::new(AtomicBool::new(false));
@@ -498,6 +592,7 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
                     let r = bg.pack(reply(req.job_id, JobStatus::Rejected, &format!("{e:#}")));
                     eprintln!("dem-bridge worker: job {} refused: {e:#}", req.job_id);
                     bg.running = 0;
+                    bg.forwarding = false;
                     bg.last_reply = Some(r.clone());
                     bg.answer(id, r);
                 }
@@ -545,6 +640,7 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
                             }
                         );
                         bg.running = 0;
+                        bg.forwarding = false;
                         bg.last_reply = Some(r.clone());
                         bg.answer(id, r);
                     }
@@ -563,7 +659,11 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
     }
     drop(job_tx);
     let _ = thread.join();
-    eprintln!("dem-bridge worker: counters {:?}", bg.counters);
+    eprintln!(
+        "dem-bridge worker: counters {:?}, telemetry forwarded {}",
+        bg.counters,
+        bg.telemetry.as_ref().map_or(0, |t| t.forwarded)
+    );
     result
 }
 

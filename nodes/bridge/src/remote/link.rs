@@ -26,6 +26,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context as _, Result, anyhow, bail};
 use dem_bus::jobs::{Job, PathRole};
 use dem_msgs::{Header, JobStatus, wire};
+use iceoryx2::port::publisher::Publisher as IoxPublisher;
 use ros2_client::{Client, Publisher, Server, Subscription};
 
 use super::{
@@ -51,6 +52,9 @@ pub struct LinkConfig {
     pub servo: String,
     /// Stop when the parent process exits.
     pub exit_with_parent: bool,
+    /// Ask the worker for its simulator's topics ([`super::TELEMETRY`]) and publish them on
+    /// the iceoryx2 topics of `run` (for the orchestrator's recorder).
+    pub telemetry: bool,
 }
 
 /// Why the link ends without a signal.
@@ -84,10 +88,91 @@ struct Background {
     beat_sequence: u64,
     /// Run id, named in the link's heartbeat.
     run: String,
+    /// The remote simulator's topics, when asked for.
+    telemetry: Option<Telemetry>,
+}
+
+/// The remote simulator's topics: DDS readers, and iceoryx2 publishers on the link's run
+/// (made when the link starts serving).
+struct Telemetry {
+    cell_state: Subscription<wire::CellState>,
+    events: Subscription<wire::Event>,
+    job_progress: Subscription<wire::JobProgress>,
+    publishers: Option<TelemetryPublishers>,
+    counts: TelemetryCounts,
+}
+
+struct TelemetryPublishers {
+    cell_state: IoxPublisher<dem_bus::ports::Svc, dem_msgs::CellState, ()>,
+    events: IoxPublisher<dem_bus::ports::Svc, dem_msgs::Event, ()>,
+    job_progress: IoxPublisher<dem_bus::ports::Svc, dem_msgs::JobProgress, ()>,
+}
+
+/// Remote messages published on the link's run, per topic, and those refused (invalid).
+#[derive(Debug, Default, Clone, serde::Serialize)]
+pub struct TelemetryCounts {
+    /// `cell_state` messages published.
+    pub cell_state: u64,
+    /// `events` published.
+    pub events: u64,
+    /// `job_progress` messages published.
+    pub job_progress: u64,
+    /// Messages refused (their `validate()` failed) or not published.
+    pub dropped: u64,
+}
+
+/// Takes every sample of `sub`, converts it (which validates it) and publishes it on `publisher`
+/// (if there is one yet); returns how many were published, and counts the rest in `dropped`.
+fn relay<W, T>(
+    sub: &Subscription<W>,
+    publisher: Option<&IoxPublisher<dem_bus::ports::Svc, T, ()>>,
+    dropped: &mut u64,
+) -> u64
+where
+    W: serde::de::DeserializeOwned + 'static,
+    T: TryFrom<W> + std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static,
+{
+    let mut sent = 0;
+    loop {
+        let w = match sub.take() {
+            Ok(Some((w, _))) => w,
+            Ok(None) => break,
+            Err(e) => {
+                *dropped += 1;
+                eprintln!("dem-bridge link: reading a remote topic: {e:?}");
+                break;
+            }
+        };
+        match (T::try_from(w), publisher) {
+            (Ok(m), Some(p)) => match p.send_copy(m) {
+                Ok(_) => sent += 1,
+                Err(_) => *dropped += 1,
+            },
+            _ => *dropped += 1,
+        }
+    }
+    sent
+}
+
+impl Telemetry {
+    fn tick(&mut self) {
+        let p = self.publishers.as_ref();
+        let c = &mut self.counts;
+        c.cell_state += relay(&self.cell_state, p.map(|p| &p.cell_state), &mut c.dropped);
+        c.events += relay(&self.events, p.map(|p| &p.events), &mut c.dropped);
+        c.job_progress += relay(
+            &self.job_progress,
+            p.map(|p| &p.job_progress),
+            &mut c.dropped,
+        );
+    }
 }
 
 impl Background {
     fn tick(&mut self) -> Result<()> {
+        if let Some(t) = &mut self.telemetry {
+            t.tick();
+        }
         if self.last_own_beat.is_none_or(|t| t.elapsed() >= HEARTBEAT) {
             self.last_own_beat = Some(Instant::now());
             self.beat_sequence += 1;
@@ -187,6 +272,8 @@ pub struct LinkCounters {
     pub repeats_discarded: u64,
     /// Chunks of input files served on `checkpoints`.
     pub chunks_served: u64,
+    /// The remote simulator's messages published on the link's run (with `--telemetry`).
+    pub telemetry: Option<TelemetryCounts>,
 }
 
 fn now_ns() -> u64 {
@@ -213,6 +300,31 @@ impl Link {
             .node
             .create_publisher::<wire::JobProgress>(&beat_topic, None)
             .map_err(|e| anyhow!("creating the link's heartbeat writer: {e:?}"))?;
+        let telemetry = if cfg.telemetry {
+            let mut topics = Vec::new();
+            for (name, ty) in super::TELEMETRY {
+                topics.push(dds.telemetry_topic(&cfg.worker, name, ty)?);
+            }
+            let reader_err = |e| anyhow!("creating a reader of the remote topics: {e:?}");
+            Some(Telemetry {
+                cell_state: dds
+                    .node
+                    .create_subscription(&topics[0], None)
+                    .map_err(reader_err)?,
+                events: dds
+                    .node
+                    .create_subscription(&topics[1], None)
+                    .map_err(reader_err)?,
+                job_progress: dds
+                    .node
+                    .create_subscription(&topics[2], None)
+                    .map_err(reader_err)?,
+                publishers: None,
+                counts: TelemetryCounts::default(),
+            })
+        } else {
+            None
+        };
         let bg = Background {
             worker: cfg.worker.clone(),
             checkpoints,
@@ -227,6 +339,7 @@ impl Link {
             last_own_beat: None,
             beat_sequence: 0,
             run: cfg.run.clone(),
+            telemetry,
         };
         Ok(Link {
             cfg,
@@ -253,6 +366,7 @@ impl Link {
     pub fn summary(&self) -> LinkCounters {
         LinkCounters {
             chunks_served: self.bg.chunks_out,
+            telemetry: self.bg.telemetry.as_ref().map(|t| t.counts.clone()),
             ..self.counters.clone()
         }
     }
@@ -374,6 +488,7 @@ impl Link {
                 spec_file: Vec::new(),
                 servo: String::new(),
                 inputs: Vec::new(),
+                telemetry: false,
             })
             .map(|_| ());
         match out {
@@ -405,6 +520,7 @@ impl Link {
                 spec_file,
                 servo: self.cfg.servo.clone(),
                 inputs,
+                telemetry: self.cfg.telemetry && kind != KIND_PING && kind != KIND_CANCEL,
             })
             .map(|_| ())
             .map_err(|e| anyhow!("sending job {job_id} to {}: {e:?}", self.cfg.worker))
@@ -572,6 +688,39 @@ fn serve(link: &mut Link, stop: &AtomicBool) -> Result<()> {
         .server_builder()
         .create()
         .context("creating the job server")?;
+    if let Some(t) = &mut link.bg.telemetry {
+        let publisher = |topic: &str| format!("creating the {topic} publisher of /dem/{run}");
+        t.publishers = Some(TelemetryPublishers {
+            cell_state: dem_bus::ports::pubsub::<dem_msgs::CellState>(
+                &iox,
+                &run,
+                dem_msgs::topics::CELL_STATE,
+            )?
+            .publisher_builder()
+            .create()
+            .with_context(|| publisher("cell_state"))?,
+            events: dem_bus::ports::pubsub::<dem_msgs::Event>(
+                &iox,
+                &run,
+                dem_msgs::topics::EVENTS,
+            )?
+            .publisher_builder()
+            .create()
+            .with_context(|| publisher("events"))?,
+            job_progress: dem_bus::ports::pubsub::<dem_msgs::JobProgress>(
+                &iox,
+                &run,
+                dem_msgs::topics::JOB_PROGRESS,
+            )?
+            .publisher_builder()
+            .create()
+            .with_context(|| publisher("job_progress"))?,
+        });
+        eprintln!(
+            "dem-bridge link: the remote simulator's cell_state, events and job_progress are \
+             published on /dem/{run}"
+        );
+    }
     loop {
         if stop.load(Ordering::Relaxed) {
             eprintln!("dem-bridge link: stopped by signal");

@@ -87,6 +87,16 @@ pub const KIND_PING: u32 = 0;
 /// the detail is JSON `{"cancelled": [ids]}`. Each cancelled job is also answered, with status
 /// `Failed` and a detail that starts `cancelled on the worker`.
 pub const KIND_CANCEL: u32 = 1000;
+/// The remote simulator's topics forwarded by the worker for a job with
+/// [`WorkRequest::telemetry`]: `/dem/<name>/sim/<topic>` for `cell_state` (`CellState`),
+/// `events` (`Event`) and `job_progress` (`JobProgress`). The link publishes them on the
+/// iceoryx2 topics of its run, where the orchestrator's recorder records them.
+pub const TELEMETRY: [(&str, &str); 3] = [
+    (dem_msgs::topics::CELL_STATE, "CellState"),
+    (dem_msgs::topics::EVENTS, "Event"),
+    (dem_msgs::topics::JOB_PROGRESS, "JobProgress"),
+];
+
 /// The link's heartbeat topic: `/dem/<name>/link_heartbeat`, a `dem_msgs/JobProgress` every
 /// [`HEARTBEAT`] whose `job_id` is the job the link has in hand (0: none). A worker that hears
 /// no link for its link deadline while it runs a job cancels the job.
@@ -122,6 +132,9 @@ pub struct WorkRequest {
     pub servo: String,
     /// The files the job reads (paths of the spec), by digest.
     pub inputs: Vec<FileRef>,
+    /// Forward the remote simulator's `cell_state`, `events` and `job_progress` on the
+    /// [`TELEMETRY`] topics while this job runs (the orchestrator records them).
+    pub telemetry: bool,
 }
 
 impl Message for WorkRequest {}
@@ -464,6 +477,24 @@ impl Dds {
                 qos(64),
             )
             .map_err(|e| anyhow!("creating the DDS server of /dem/{worker}/{service}: {e:?}"))
+    }
+
+    /// The telemetry topic `sim/<topic>` of worker `worker`, of type `ty` ([`TELEMETRY`]).
+    pub fn telemetry_topic(
+        &mut self,
+        worker: &str,
+        topic: &str,
+        ty: &str,
+    ) -> Result<ros2_client::dds::rustdds::Topic> {
+        let name = Self::name(worker, &format!("sim/{topic}"))?;
+        // reliable, keep last: a slow reader loses the oldest, it never holds the worker up
+        self.node
+            .create_topic(
+                &name,
+                MessageTypeName::new(dem_msgs::PACKAGE, ty),
+                &qos(256),
+            )
+            .map_err(|e| anyhow!("creating DDS topic rt/dem/{worker}/sim/{topic}: {e:?}"))
     }
 
     /// The link's heartbeat topic of worker `worker` ([`LINK_HEARTBEAT`]).
