@@ -52,6 +52,10 @@ enum Command {
         /// Engine threads of the simulator (default: the cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Seconds without hearing a link (its heartbeat or a request) after which the running
+        /// job is cancelled and its simulator stopped, [0.5, 3600].
+        #[arg(long, default_value_t = 5.0)]
+        link_deadline_s: f64,
     },
     /// The orchestrator's end of a remote worker (started by dem-orchestrator): serve the
     /// iceoryx2 job service of RUN and carry its jobs to worker NAME over DDS. Exit code 3:
@@ -78,6 +82,10 @@ enum Command {
         /// Stop when the parent process exits.
         #[arg(long)]
         exit_with_parent: bool,
+        /// Ask the worker for its simulator's cell_state, events and job_progress and publish
+        /// them on the iceoryx2 topics of RUN (the orchestrator passes it when it records).
+        #[arg(long)]
+        telemetry: bool,
     },
     /// Measure the job round trip to a remote worker: N pings (a job answered at once).
     Ping {
@@ -118,7 +126,9 @@ fn main() -> Result<()> {
             cache,
             bin_dir,
             threads,
+            link_deadline_s,
         } => {
+            let link_deadline = check_seconds("link-deadline-s", link_deadline_s, 0.5, 3600.0)?;
             let bin_dir = match bin_dir {
                 Some(b) => b,
                 None => std::env::current_exe()
@@ -137,6 +147,7 @@ fn main() -> Result<()> {
                 cache,
                 bin_dir,
                 threads,
+                link_deadline,
             })
         }
         Command::Link {
@@ -147,6 +158,7 @@ fn main() -> Result<()> {
             connect_s,
             servo,
             exit_with_parent,
+            telemetry,
         } => {
             use dem_bridge::remote::link::{self, LINK_LOST, LINK_UNREACHABLE, LinkEnd};
             dem_bridge::remote::parse_servo(&servo).context("--servo")?;
@@ -158,6 +170,7 @@ fn main() -> Result<()> {
                 connect: check_seconds("connect-s", connect_s, 0.1, 36000.0)?,
                 servo,
                 exit_with_parent,
+                telemetry,
             };
             match link::run(cfg) {
                 Ok(()) => Ok(()),
@@ -187,6 +200,7 @@ fn main() -> Result<()> {
                 connect: Duration::from_secs(30),
                 servo: String::new(),
                 exit_with_parent: false,
+                telemetry: false,
             })?;
             link.connect(&stop)?;
             let mut times = Vec::with_capacity(count);

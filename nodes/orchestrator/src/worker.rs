@@ -280,13 +280,14 @@ impl Worker {
         self
     }
 
-    /// Starts the recorder of a local worker that records, if it is not running: its
-    /// subscriptions exist before the simulator's first boundary.
+    /// Starts the worker's recorder, if it records and it is not running: its subscriptions
+    /// exist before the simulator's first boundary (or, for a remote worker, before its link
+    /// publishes the remote simulator's topics here).
     fn ensure_recorder(&mut self) -> Result<()> {
         let Some(path) = self.record.clone() else {
             return Ok(());
         };
-        if self.recorder.is_some() || self.is_remote() {
+        if self.recorder.is_some() {
             return Ok(());
         }
         let mut topics = "cell_state,events,job_progress".to_string();
@@ -322,6 +323,7 @@ impl Worker {
     /// Starts the `dem-bridge link` of a remote worker with the servo `s` (which it sends with
     /// every job).
     fn start_link(&mut self, s: &ServoArgs) -> Result<()> {
+        self.ensure_recorder()?;
         let Transport::Dds(remote) = &self.transport else {
             anyhow::bail!("worker {} is not remote", self.index);
         };
@@ -347,6 +349,11 @@ impl Worker {
             .to_string(),
             "--exit-with-parent".into(),
         ];
+        let mut args = args;
+        if self.record.is_some() {
+            // the remote simulator's topics come to this run's topics, for the recorder
+            args.push("--telemetry".into());
+        }
         let log = self.log_dir.join(format!("{}.link.log", self.run));
         self.sim = Some(spawn(&self.bin_dir.join("dem-bridge"), &args, &log)?);
         self.servo_args = Some(s.clone());
@@ -592,6 +599,9 @@ impl Worker {
         // the server may still be starting: resend until it is there
         let started = Instant::now();
         let pending = loop {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(JobError::Interrupted { worker });
+            }
             self.check_sim()?;
             let servers = self.client_servers();
             if servers > 0 {
