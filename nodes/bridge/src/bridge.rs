@@ -68,7 +68,8 @@ bridged!(
     NodeState,
     ServoInput,
     ServoCommand,
-    LifecycleCommand
+    LifecycleCommand,
+    SetpointCommand
 );
 
 /// Counters of one topic.
@@ -370,6 +371,7 @@ macro_rules! by_kind {
             Kind::ServoInput => $make::<dem_msgs::ServoInput>($($args),*),
             Kind::ServoCommand => $make::<dem_msgs::ServoCommand>($($args),*),
             Kind::LifecycleCommand => $make::<dem_msgs::LifecycleCommand>($($args),*),
+            Kind::SetpointCommand => $make::<dem_msgs::SetpointCommand>($($args),*),
             Kind::ParticleSnapshot => snapshot_to_ros($($args),*),
         }
     };
@@ -500,6 +502,12 @@ fn from_ros_lifecycle(t: &Topic, s: &Shared, n: &mut RosNode) -> Result<Box<dyn 
     )?))
 }
 
+fn from_ros_setpoint(t: &Topic, s: &Shared, n: &mut RosNode) -> Result<Box<dyn Pump>> {
+    Ok(Box::new(FromRos::<dem_msgs::SetpointCommand>::new(
+        t, s, n,
+    )?))
+}
+
 /// A running bridge.
 pub struct Bridge {
     pub config: Config,
@@ -544,6 +552,7 @@ impl Bridge {
                 Direction::ToRos => by_kind!(t.kind, to_ros, t, &shared, &mut node),
                 Direction::FromRos => match t.kind {
                     Kind::LifecycleCommand => from_ros_lifecycle(t, &shared, &mut node),
+                    Kind::SetpointCommand => from_ros_setpoint(t, &shared, &mut node),
                     other => Err(anyhow!("{}: from_ros is not supported", other.type_name())),
                 },
             }

@@ -69,6 +69,13 @@ fieldwise! {
         at_step: u64,
         sequence: u64,
     }
+    SetpointCommand {
+        header: wire::Header,
+        targets: [f64; 3],
+        at_step: u64,
+        sequence: u64,
+        modes: [u8; 3],
+    }
 }
 
 /// The `DeserializeSeed` given to `Subscription::take_seed`.

@@ -41,6 +41,7 @@ kinds! {
     ServoInput = topics::SERVO_INPUT, from_ros: false;
     ServoCommand = topics::SERVO_COMMAND, from_ros: false;
     LifecycleCommand = topics::SERVO_LIFECYCLE, from_ros: true;
+    SetpointCommand = topics::SETPOINT, from_ros: true;
     ParticleSnapshot = topics::PARTICLES, from_ros: false;
 }
 

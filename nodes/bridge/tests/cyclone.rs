@@ -487,6 +487,71 @@ fn dem_servo() -> PathBuf {
     bin
 }
 
+fn dem_sim() -> PathBuf {
+    dem_servo().with_file_name("dem-sim")
+}
+
+/// (d) A set-point published by a Cyclone DDS node reaches a running `dem-sim` over the
+/// bridge, validated on the way: the simulator applies it at the next boundary and its answer
+/// (bridged back to DDS) says so.
+#[test]
+fn cyclone_setpoints_change_the_targets_of_a_running_simulator() {
+    require_cyclonedds();
+    let ns = Netns::new();
+    let run = unique_run("d");
+    let fixture =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim/tests/fixtures/a4_400.lab.json");
+    let mut sim_cmd = Command::new(dem_sim());
+    sim_cmd
+        .args(["--run", &run, "--checkpoint", fixture.to_str().unwrap()])
+        .args(["--periods", "200000", "--compose-servo"])
+        .args(["--servo-modulus", "5000", "--servo-relax-time", "0.2"])
+        .env("IOX2_LOG_LEVEL", "Error");
+    let mut sim = Proc::spawn("dem-sim", sim_cmd);
+    let mut bridge = start_bridge(
+        &ns,
+        &run,
+        "[[topic]]\nname = \"setpoint\"\ndirection = \"from_ros\"\n\
+         [[topic]]\nname = \"events\"\ndirection = \"to_ros\"\n",
+    );
+    let mut peer = python(
+        &ns,
+        &[
+            "setpoint",
+            "--run",
+            &run,
+            "--targets",
+            "1:1.05,0:0.0001,1:0",
+            "--sequence",
+            "77",
+            "--timeout",
+            "25",
+        ],
+    );
+    let status = peer.wait_exit(Duration::from_secs(30));
+    assert!(
+        status.success(),
+        "{}\n{}\n{}",
+        peer.dump(),
+        bridge.dump(),
+        sim.dump()
+    );
+    let applied = peer
+        .json_lines()
+        .into_iter()
+        .filter_map(|v| v.get("event").cloned())
+        .find(|e| e["code"].as_u64() == Some(u64::from(dem_msgs::SetpointCommand::EVENT_APPLIED)))
+        .unwrap_or_else(|| panic!("no applied event\n{}", peer.dump()));
+    let text = applied["text"].as_str().unwrap();
+    assert!(
+        text.starts_with("setpoint 77 applied at step ") && text.contains("Stress(1.05)"),
+        "{text}"
+    );
+    sim.stop();
+    let status = bridge.stop();
+    assert!(status.success(), "{}", bridge.dump());
+}
+
 /// (b) The bridge shows in the ROS 2 graph (`ros_discovery_info`) as `/dem/<run>/dem_bridge`,
 /// and LifecycleCommands published by a Cyclone DDS node reach a real dem-servo over the
 /// bridge: it accepts `deactivate_at_step`, answers on `events` (bridged back to DDS), and

@@ -82,6 +82,16 @@ class LifecycleCommand(IdlStruct, typename="dem_msgs::msg::dds_::LifecycleComman
 
 @dataclass
 @annotate.final
+class SetpointCommand(IdlStruct, typename="dem_msgs::msg::dds_::SetpointCommand_"):
+    header: Header
+    targets: array[float64, 3]
+    at_step: uint64
+    sequence: uint64
+    modes: array[uint8, 3]
+
+
+@dataclass
+@annotate.final
 class ParticleRecord(IdlStruct, typename="dem_msgs::msg::dds_::ParticleRecord_"):
     x: float64
     y: float64
@@ -277,6 +287,41 @@ def mode_lifecycle(args):
     return 0
 
 
+def mode_setpoint(args):
+    """Publishes one SetpointCommand (modes and targets as "m:v,m:v,m:v", m 0 = rate, 1 = stress)
+    on rt/dem/R/setpoint and waits for the simulator's answer (Event code 18 or 19)."""
+    dp = DomainParticipant(0)
+    cmd_topic = Topic(dp, f"rt/dem/{args.run}/setpoint", SetpointCommand, qos=qos())
+    ev_topic = Topic(dp, f"rt/dem/{args.run}/events", Event, qos=qos())
+    writer = DataWriter(dp, cmd_topic, qos=qos())
+    reader = DataReader(dp, ev_topic, qos=qos())
+    emit({"ready": "setpoint"})
+    if not wait_matched(writer, args.timeout):
+        emit({"error": "the bridge's reader of setpoint was not discovered"})
+        return 2
+    pairs = [x.split(":") for x in args.targets.split(",")]
+    cmd = SetpointCommand(
+        header=Header(stamp_ns=now_ns(), step=0, time=0.0),
+        targets=[float(v) for _, v in pairs],
+        at_step=args.at_step,
+        sequence=args.sequence,
+        modes=[int(m) for m, _ in pairs],
+    )
+    writer.write(cmd)
+    emit({"sent": plain(cmd)})
+    end = time.monotonic() + args.timeout
+    while time.monotonic() < end:
+        for e in reader.take(N=100):
+            if not isinstance(e, Event):
+                continue
+            emit({"event": plain(e)})
+            if e.code in (18, 19) and f"setpoint {args.sequence} " in e.text:
+                return 0
+        time.sleep(0.005)
+    emit({"error": f"no answer to setpoint {args.sequence}"})
+    return 1
+
+
 def mode_bad(args):
     dp = DomainParticipant(0)
     ty = {"values": LifecycleCommand, "short": ShortLifecycleCommand, "long": LongLifecycleCommand}[
@@ -325,6 +370,12 @@ def main():
     lc.add_argument("--node", required=True)
     lc.add_argument("--command", action="append", required=True)
     lc.add_argument("--timeout", type=float, default=20)
+    sp = sub.add_parser("setpoint")
+    sp.add_argument("--run", required=True)
+    sp.add_argument("--targets", required=True)
+    sp.add_argument("--at-step", type=int, default=0)
+    sp.add_argument("--sequence", type=int, required=True)
+    sp.add_argument("--timeout", type=float, default=20)
     g = sub.add_parser("graph")
     g.add_argument("--namespace", required=True)
     g.add_argument("--node", required=True)
@@ -334,7 +385,14 @@ def main():
     b.add_argument("--variant", required=True, choices=["values", "short", "long"])
     b.add_argument("--timeout", type=float, default=20)
     args = p.parse_args()
-    return {"read": mode_read, "lifecycle": mode_lifecycle, "graph": mode_graph, "bad": mode_bad}[args.mode](args)
+    modes = {
+        "read": mode_read,
+        "lifecycle": mode_lifecycle,
+        "setpoint": mode_setpoint,
+        "graph": mode_graph,
+        "bad": mode_bad,
+    }
+    return modes[args.mode](args)
 
 
 if __name__ == "__main__":
