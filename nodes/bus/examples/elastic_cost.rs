@@ -217,6 +217,7 @@ fn main() -> Result<()> {
             max_steps: args.max_steps,
             check_every: 200,
             min_steps: 0,
+            integral_factor: 1.0,
         };
         let mut ctl = InProcess(probe_lab.servo.clone());
         let start = Instant::now();

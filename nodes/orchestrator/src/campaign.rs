@@ -176,6 +176,17 @@ pub struct ProbesSection {
     /// The control probe (which starts in equilibrium) lasts at least this many steps, so that
     /// it measures creep and noise over a probe's duration, 0..=max_steps.
     pub control_steps: u64,
+    /// Factor on the servo's integral term during a probe, [0, 1] (1: the plain PI law; 0: a
+    /// proportional servo that approaches the final target without overshooting it, see
+    /// docs/speed_accuracy.md). Values below 1 need a servo law run in the probe's own process
+    /// (`dem-study`); campaign workers (lock step or composed) refuse them at the first probe. Left
+    /// out of the serialised form at 1, so a campaign without it keeps its identity digest.
+    #[serde(skip_serializing_if = "is_one")]
+    pub integral_factor: f64,
+}
+
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
 }
 
 impl Default for ProbesSection {
@@ -189,6 +200,7 @@ impl Default for ProbesSection {
             max_steps: 400_000,
             check_every: 200,
             control_steps: 3000,
+            integral_factor: 1.0,
         }
     }
 }
@@ -644,6 +656,9 @@ impl CampaignFile {
         if pb.check_every == 0 {
             return Err(bad("probes.check_every", 0, ">= 1"));
         }
+        if !(0.0..=1.0).contains(&pb.integral_factor) {
+            return Err(bad("probes.integral_factor", pb.integral_factor, "[0, 1]"));
+        }
         if pb.control_steps > pb.max_steps {
             return Err(bad(
                 "probes.control_steps",
@@ -844,6 +859,7 @@ impl Resolved {
             } else {
                 0
             },
+            integral_factor: self.probes.integral_factor,
         }
     }
 }

@@ -53,6 +53,7 @@ fn small_probes_follow_the_stiffness_matrix_when_nothing_slides() {
             max_steps: 400_000,
             check_every: 100,
             min_steps: 0,
+            integral_factor: 1.0,
         };
         let mut fork = lab.clone();
         let mut ctl = InProcess(fork.servo.clone());

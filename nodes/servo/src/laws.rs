@@ -16,7 +16,21 @@ pub struct ProportionalIntegral {
     pub ki: f64,
     /// Cap on the commanded strain rate of a stress-controlled component, 1/time.
     pub max_rate: f64,
+    /// Factor on the integral term, in [0, 1] (1: the plain PI law; 0: a proportional law,
+    /// whose approach to a fixed target is first order and does not overshoot). The integral
+    /// of the error is accumulated either way. Not serialised at 1, so checkpoints written
+    /// before it existed, and those of the plain law, are byte-identical.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub integral_factor: f64,
     integral: [f64; 3],
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 impl ProportionalIntegral {
@@ -35,6 +49,7 @@ impl ProportionalIntegral {
             kp,
             ki,
             max_rate,
+            integral_factor: 1.0,
             integral: [0.0; 3],
         })
     }
@@ -58,7 +73,8 @@ impl ProportionalIntegral {
                 ComponentMode::Stress(target) => {
                     let e = target - obs.stress[k];
                     let integral = self.integral[k] + e * obs.period;
-                    let u = self.kp * e + self.ki * integral;
+                    // (1 * ki) * integral == ki * integral exactly: the plain law is unchanged
+                    let u = self.kp * e + self.integral_factor * self.ki * integral;
                     if u.abs() > self.max_rate {
                         out[k] = self.max_rate.copysign(u);
                     } else {
@@ -77,6 +93,19 @@ impl ProportionalIntegral {
 
     pub(crate) fn take_state(&mut self, old: &Self) {
         self.integral = old.integral;
+    }
+
+    /// Sets [`ProportionalIntegral::integral_factor`] (checked: finite, in [0, 1]).
+    pub fn set_integral_factor(&mut self, factor: f64) -> Result<(), ServoError> {
+        if !(0.0..=1.0).contains(&factor) {
+            return Err(ServoError::InvalidParameter {
+                field: "integral_factor",
+                value: factor,
+                allowed: "in [0, 1]",
+            });
+        }
+        self.integral_factor = factor;
+        Ok(())
     }
 
     /// Integral of the stress error of each component, stress * time.

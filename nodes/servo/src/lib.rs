@@ -192,11 +192,33 @@ impl ServoLaw {
         }
     }
 
+    /// The rate cap of the stress-controlled components, 1/time (may be infinite).
+    pub fn max_rate(&self) -> f64 {
+        match self {
+            ServoLaw::ProportionalIntegral(l) => l.max_rate,
+            ServoLaw::ParrinelloRahman(l) => l.max_rate,
+        }
+    }
+
     /// The rate cap of the stress-controlled components, 1/time.
     pub fn set_max_rate(&mut self, max_rate: f64) {
         match self {
             ServoLaw::ProportionalIntegral(l) => l.max_rate = max_rate,
             ServoLaw::ParrinelloRahman(l) => l.max_rate = max_rate,
+        }
+    }
+
+    /// Scales the integral term of a PI law by `factor` in [0, 1] (1: the plain law). A law
+    /// without an integral term (Parrinello-Rahman) accepts only 1.
+    pub fn set_integral_factor(&mut self, factor: f64) -> Result<(), ServoError> {
+        match self {
+            ServoLaw::ProportionalIntegral(l) => l.set_integral_factor(factor),
+            ServoLaw::ParrinelloRahman(_) if factor == 1.0 => Ok(()),
+            ServoLaw::ParrinelloRahman(_) => Err(ServoError::InvalidParameter {
+                field: "integral_factor",
+                value: factor,
+                allowed: "1 for the parrinello_rahman law (it has no integral term)",
+            }),
         }
     }
 

@@ -23,6 +23,7 @@ pub mod oscillation;
 pub mod params;
 pub mod particles;
 pub mod probe;
+pub mod probe_trace;
 pub mod programme;
 pub mod scene;
 pub mod stability;

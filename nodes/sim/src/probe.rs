@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::cell::Mat2;
 use crate::diagnostics::{EquilibriumCriteria, EquilibriumReport};
 use crate::error::{SimError, SimResult};
+use crate::probe_trace::{ProbeExcursion, ProbeTracer};
 use crate::programme::{Controller, Lab};
 
 /// The small strain taking cell `h0` to cell `h1`: with `F = h1 h0^-1`,
@@ -49,6 +50,21 @@ pub struct ProbeSpec {
     /// it measures the creep and noise of a probe's duration). 0: no minimum.
     #[serde(default)]
     pub min_steps: u64,
+    /// Factor on the integral term of the servo law during the probe (ramp and hold), in
+    /// [0, 1]; restored to 1 at its end. 1: the plain law (the default). 0: a proportional
+    /// servo, whose approach to the final target is first order and does not overshoot it
+    /// (docs/speed_accuracy.md). Not serialised at 1: specs and records without it are
+    /// byte-identical to those written before it existed.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub integral_factor: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 impl ProbeSpec {
@@ -77,6 +93,13 @@ impl ProbeSpec {
         }
         if self.check_every == 0 {
             return Err(SimError::invalid("check_every", 0, ">= 1"));
+        }
+        if !(0.0..=1.0).contains(&self.integral_factor) {
+            return Err(SimError::invalid(
+                "probes.integral_factor",
+                self.integral_factor,
+                "in [0, 1]",
+            ));
         }
         Ok(())
     }
@@ -114,6 +137,10 @@ pub struct ProbeOutcome {
     pub equilibrium: EquilibriumReport,
     /// Every check of the hold.
     pub history: Vec<ConvergencePoint>,
+    /// Overshoot, lag, peak strain rate and kinetic energy on the way (read at control
+    /// boundaries; serde default: records written before it existed load with zeros).
+    #[serde(default)]
+    pub excursion: ProbeExcursion,
 }
 
 /// What the fine equilibration of an investigation point measured.
@@ -155,15 +182,17 @@ fn stress_targets(targets: &Targets) -> SimResult<[f64; 3]> {
 impl Lab {
     /// Holds until the equilibrium criteria hold or `max_steps` are spent, checking every
     /// `check_every` steps (rounded up to a control period) and recording each check.
+    /// `budget` is `(start, max_steps, check_every)`: the step the stage started at, its step
+    /// budget and the check interval. `tracer`, if given, reads every control boundary.
     fn hold_with(
         &mut self,
         ctl: &mut dyn Controller,
         criteria: &EquilibriumCriteria,
-        start: u64,
-        max_steps: u64,
-        check_every: u64,
+        budget: (u64, u64, u64),
         history: &mut Vec<ConvergencePoint>,
+        mut tracer: Option<&mut ProbeTracer>,
     ) -> SimResult<(bool, EquilibriumReport)> {
+        let (start, max_steps, check_every) = budget;
         let check_every = check_every.max(self.control_period);
         loop {
             let report = self.equilibrium()?;
@@ -180,6 +209,9 @@ impl Lab {
             let until = self.sim.step + check_every;
             while self.sim.step < until {
                 self.period(ctl)?;
+                if let Some(t) = tracer.as_deref_mut() {
+                    t.observe(self, self.control_period)?;
+                }
             }
         }
     }
@@ -200,8 +232,13 @@ impl Lab {
         let h0 = self.sim.cell.h;
         let start = self.sim.step;
         let mut history = Vec::new();
-        let (converged, equilibrium) =
-            self.hold_with(ctl, criteria, start, max_steps, check_every, &mut history)?;
+        let (converged, equilibrium) = self.hold_with(
+            ctl,
+            criteria,
+            (start, max_steps, check_every),
+            &mut history,
+            None,
+        )?;
         Ok(HoldOutcome {
             creep: strain_between(&h0, &self.sim.cell.h),
             targets,
@@ -214,12 +251,30 @@ impl Lab {
 
     /// Runs one stress probe from the present (held) state: ramps the targets linearly by
     /// `dsigma` over `ramp_time`, then holds them until equilibrated or out of budget.
+    ///
+    /// With `spec.integral_factor` < 1 the controller's integral term is scaled by it for the
+    /// probe and restored to 1 at its end (also when the probe ends in an error).
     pub fn probe_with(
         &mut self,
         ctl: &mut dyn Controller,
         spec: &ProbeSpec,
     ) -> SimResult<ProbeOutcome> {
         spec.validate()?;
+        if spec.integral_factor == 1.0 {
+            return self.probe_plain(ctl, spec);
+        }
+        ctl.set_integral_factor(spec.integral_factor)?;
+        let out = self.probe_plain(ctl, spec);
+        ctl.set_integral_factor(1.0)?;
+        out
+    }
+
+    /// [`Lab::probe_with`] with the controller as it is.
+    fn probe_plain(
+        &mut self,
+        ctl: &mut dyn Controller,
+        spec: &ProbeSpec,
+    ) -> SimResult<ProbeOutcome> {
         let base = stress_targets(&self.targets)?;
         let stress_start = self.stress()?;
         let h0 = self.sim.cell.h;
@@ -233,6 +288,12 @@ impl Lab {
                 base[2] + f * spec.dsigma[2],
             );
         };
+        let end = [
+            base[0] + spec.dsigma[0],
+            base[1] + spec.dsigma[1],
+            base[2] + spec.dsigma[2],
+        ];
+        let mut tracer = ProbeTracer::new(self, end, spec.dsigma);
         // the ramp: the targets follow the line at each control boundary
         loop {
             let t = (self.sim.step - start) as f64 * dt;
@@ -241,21 +302,23 @@ impl Lab {
             }
             set(self, t / ramp);
             self.period(ctl)?;
+            tracer.observe(self, self.control_period)?;
         }
         set(self, 1.0);
+        tracer.ramp_ended(self)?;
         let ramp_steps = self.sim.step - start;
         let mut history = Vec::new();
         let min_steps = spec.min_steps.min(spec.max_steps);
         while self.sim.step - start < min_steps {
             self.period(ctl)?;
+            tracer.observe(self, self.control_period)?;
         }
         let (converged, equilibrium) = self.hold_with(
             ctl,
             &spec.criteria,
-            start,
-            spec.max_steps,
-            spec.check_every,
+            (start, spec.max_steps, spec.check_every),
             &mut history,
+            Some(&mut tracer),
         )?;
         Ok(ProbeOutcome {
             deps: strain_between(&h0, &self.sim.cell.h),
@@ -268,6 +331,7 @@ impl Lab {
             converged,
             equilibrium,
             history,
+            excursion: tracer.finish(),
         })
     }
 }

@@ -223,6 +223,22 @@ pub trait Controller {
     /// The strain rate for the period starting at `obs`.
     fn command(&mut self, targets: &Targets, obs: &Observation) -> SimResult<[f64; 3]>;
 
+    /// Scales the integral term of the servo law by `factor` in [0, 1] from the next command
+    /// on (1: the plain law): what a probe with `integral_factor` < 1 asks of its controller.
+    /// A controller that cannot do it refuses any factor but 1, naming the field.
+    fn set_integral_factor(&mut self, factor: f64) -> SimResult<()> {
+        if factor == 1.0 {
+            Ok(())
+        } else {
+            Err(SimError::invalid(
+                "probes.integral_factor",
+                factor,
+                "1 with this controller (it cannot change the servo law's gains): run the \
+                 probes with the servo law in process (dem-study)",
+            ))
+        }
+    }
+
     /// Called at the control boundary that ends each period (to publish the state, report
     /// progress or stop); an error ends the stage. Does nothing by default.
     fn after_period(&mut self, _lab: &mut Lab) -> SimResult<()> {
@@ -237,6 +253,12 @@ pub struct InProcess(pub ServoLaw);
 impl Controller for InProcess {
     fn command(&mut self, targets: &Targets, obs: &Observation) -> SimResult<[f64; 3]> {
         Ok(self.0.command(targets, obs))
+    }
+
+    fn set_integral_factor(&mut self, factor: f64) -> SimResult<()> {
+        self.0
+            .set_integral_factor(factor)
+            .map_err(|e| SimError::invalid("probes.integral_factor", factor, e.to_string()))
     }
 }
 

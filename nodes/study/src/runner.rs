@@ -53,6 +53,10 @@ pub struct ProbeRun {
     pub equilibrium: Option<dem_sim::diagnostics::EquilibriumReport>,
     /// Why it failed, if it did.
     pub failure: Option<(FailureKind, String)>,
+    /// The probe's overshoot, lag, peak strain rate and kinetic energy (`None` if it failed;
+    /// serde default: settings cached before it existed load with `None`).
+    #[serde(default)]
+    pub excursion: Option<dem_sim::probe_trace::ProbeExcursion>,
 }
 
 /// Classifies an engine error.
@@ -138,6 +142,7 @@ pub fn run_probes(
                     wall_seconds: 0.0,
                     equilibrium: None,
                     failure: Some((FailureKind::InvalidSetting, text.clone())),
+                    excursion: None,
                 })
                 .collect());
         }
@@ -175,6 +180,7 @@ pub fn run_probes(
                                 FailureKind::Skipped,
                                 "skipped: an earlier probe of this setting failed".into(),
                             )),
+                            excursion: None,
                         }
                     } else {
                         let run = pool.install(|| run_one(&template, key, spec));
@@ -258,6 +264,7 @@ fn run_one(template: &dem_sim::programme::Lab, key: &ProbeKey, spec: ProbeSpec) 
             wall_seconds,
             equilibrium: Some(o.equilibrium),
             failure: None,
+            excursion: Some(o.excursion),
         },
         Err(e) => ProbeRun {
             key: *key,
@@ -268,6 +275,7 @@ fn run_one(template: &dem_sim::programme::Lab, key: &ProbeKey, spec: ProbeSpec) 
             wall_seconds,
             equilibrium: None,
             failure: Some((failure_kind(&e), e.to_string())),
+            excursion: None,
         },
     }
 }

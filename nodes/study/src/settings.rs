@@ -34,6 +34,19 @@ pub struct Settings {
     pub zeta: f64,
     /// Norm of the stress increment in units of P; `None`: the levels of the probe set.
     pub amplitude: Option<f64>,
+    /// Factor on the servo's integral term during the probes (`probes.integral_factor`).
+    /// Left out of the serialised form (the cache key) at 1, so settings cached before it
+    /// existed are found again.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub integral_factor: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 impl Settings {
@@ -48,6 +61,7 @@ impl Settings {
             baseline_period: prep.servo.control_period,
             zeta: prep.zeta,
             amplitude: None,
+            integral_factor: campaign.probes.integral_factor,
         }
     }
 
@@ -93,6 +107,7 @@ impl Settings {
             Knob::ControlPeriod => s.servo.control_period = num()? as u64,
             Knob::Zeta => s.zeta = num()?,
             Knob::Amplitude => s.amplitude = Some(num()?),
+            Knob::IntegralFactor => s.integral_factor = num()?,
             Knob::Particles => {
                 return Err(bad(
                     field,
@@ -174,6 +189,7 @@ impl Settings {
             check_every: scale(base.check_every, steps_scale),
             min_steps: scale(base.min_steps, steps_scale)
                 .min(scale(base.max_steps, steps_scale * slow)),
+            integral_factor: self.integral_factor,
         }
     }
 }

@@ -86,6 +86,10 @@ pub enum Knob {
     /// effect on pi, xi and E_P, with error bars over the seeds.
     #[serde(rename = "specimen.particles")]
     Particles,
+    /// Factor on the servo's integral term during a probe, [0, 1] (`probes.integral_factor`;
+    /// 0: a proportional servo that does not overshoot the final target).
+    #[serde(rename = "probes.integral_factor")]
+    IntegralFactor,
 }
 
 impl Knob {
@@ -106,6 +110,7 @@ impl Knob {
             Knob::Zeta => "material.zeta",
             Knob::Amplitude => "probes.amplitude",
             Knob::Particles => "specimen.particles",
+            Knob::IntegralFactor => "probes.integral_factor",
         }
     }
 
@@ -431,6 +436,7 @@ pub fn check_value(knob: Knob, v: &KnobValue, field: &str) -> Result<()> {
         Knob::Zeta => (0.0, 10.0, "damping ratio"),
         Knob::Amplitude => (1e-12, 1.0, "norm of dsigma / P"),
         Knob::Particles => (50.0, 200_000.0, "disks (an integer)"),
+        Knob::IntegralFactor => (0.0, 1.0, "factor on the servo's integral term"),
         Knob::ServoLaw => return Ok(()),
     };
     if !(x.is_finite() && x >= lo && x <= hi) {
