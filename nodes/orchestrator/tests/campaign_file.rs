@@ -228,6 +228,8 @@ fn every_field_is_range_checked() {
         ("[probes]\nlevels = [1, 1]\n", "probes.levels[1]"),
         ("[probes]\nlarge_levels = [200]\n", "probes.large_levels[0]"),
         ("[probes]\nramp_rate = -1\n", "probes.ramp_rate"),
+        ("[probes]\nintegral_factor = 1.5\n", "probes.integral_factor"),
+        ("[probes]\nintegral_factor = -0.1\n", "probes.integral_factor"),
         ("[probes]\nmax_steps = 3\n", "probes.max_steps"),
         ("[probes]\ncheck_every = 0\n", "probes.check_every"),
         (
@@ -285,6 +287,7 @@ fn launch_scripts_resolve() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts");
     for name in [
         "small_campaign.toml",
+        "small_campaign_p_servo.toml",
         "paper_campaign.toml",
         "bench_probes_5600.toml",
         "repro_a4.toml",

@@ -119,3 +119,29 @@ fn max_stress_error_ignores_strain_rate_components() {
         0.09999999999999998f64.max(0.02)
     );
 }
+
+#[test]
+fn without_its_integral_term_the_pi_law_does_not_overshoot_a_soft_plant() {
+    // gains scaled for M, plant 14x softer (a plastic direction: E_P ~ 360 P against the
+    // 5000 P of 0.5 K_N at kappa = 1e4)
+    let (m, tau) = (5.0e3, 2.0);
+    let soft = m / 14.0;
+    let mut pi = ServoLaw::by_name("pi", m, tau).unwrap();
+    let h = run_plant(&mut pi, soft, 1.0, 0.01, 20000);
+    let peak = h.iter().cloned().fold(f64::MIN, f64::max);
+    assert!(peak > 1.3, "the plain law overshoots the soft plant: peak {peak}");
+    let mut p = ServoLaw::by_name("pi", m, tau).unwrap();
+    p.set_integral_factor(0.0).unwrap();
+    let h = run_plant(&mut p, soft, 1.0, 0.01, 20000);
+    let peak = h.iter().cloned().fold(f64::MIN, f64::max);
+    assert!(peak <= 1.0, "proportional: peak {peak}");
+    assert!((h.last().unwrap() - 1.0).abs() < 1e-4);
+    // the factor is range-checked, by name; the Parrinello-Rahman law accepts only 1
+    for bad in [-0.1, 1.5, f64::NAN] {
+        let e = p.set_integral_factor(bad).unwrap_err().to_string();
+        assert!(e.contains("integral_factor"), "{e}");
+    }
+    let mut pr = ServoLaw::by_name("parrinello_rahman", m, tau).unwrap();
+    assert!(pr.set_integral_factor(1.0).is_ok());
+    assert!(pr.set_integral_factor(0.0).is_err());
+}
