@@ -228,8 +228,14 @@ fn every_field_is_range_checked() {
         ("[probes]\nlevels = [1, 1]\n", "probes.levels[1]"),
         ("[probes]\nlarge_levels = [200]\n", "probes.large_levels[0]"),
         ("[probes]\nramp_rate = -1\n", "probes.ramp_rate"),
-        ("[probes]\nintegral_factor = 1.5\n", "probes.integral_factor"),
-        ("[probes]\nintegral_factor = -0.1\n", "probes.integral_factor"),
+        (
+            "[probes]\nintegral_factor = 1.5\n",
+            "probes.integral_factor",
+        ),
+        (
+            "[probes]\nintegral_factor = -0.1\n",
+            "probes.integral_factor",
+        ),
         ("[probes]\nmax_steps = 3\n", "probes.max_steps"),
         ("[probes]\ncheck_every = 0\n", "probes.check_every"),
         (

@@ -129,7 +129,10 @@ fn without_its_integral_term_the_pi_law_does_not_overshoot_a_soft_plant() {
     let mut pi = ServoLaw::by_name("pi", m, tau).unwrap();
     let h = run_plant(&mut pi, soft, 1.0, 0.01, 20000);
     let peak = h.iter().cloned().fold(f64::MIN, f64::max);
-    assert!(peak > 1.3, "the plain law overshoots the soft plant: peak {peak}");
+    assert!(
+        peak > 1.3,
+        "the plain law overshoots the soft plant: peak {peak}"
+    );
     let mut p = ServoLaw::by_name("pi", m, tau).unwrap();
     p.set_integral_factor(0.0).unwrap();
     let h = run_plant(&mut p, soft, 1.0, 0.01, 20000);
