@@ -86,6 +86,15 @@ impl ComposedServo {
         &self.law
     }
 
+    /// Scales the law's integral term by `factor` in [0, 1] from the next command on (a
+    /// probe with `probes.integral_factor` < 1; 1 restores the plain law). A servo process
+    /// cannot do this: its gains are its own.
+    pub fn set_integral_factor(&mut self, factor: f64) -> Result<()> {
+        self.law
+            .set_integral_factor(factor)
+            .map_err(|e| anyhow!("probes.integral_factor = {factor}: {e}"))
+    }
+
     /// Whether the law took over a handed-over state at its first boundary (`None` before it).
     pub fn took_over(&self) -> Option<bool> {
         self.took_over
@@ -231,6 +240,32 @@ mod tests {
             assert_eq!(composed.commands, 50);
             assert_eq!(composed.took_over(), Some(false));
         }
+        Ok(())
+    }
+
+    /// With the integral term scaled to 0 the composed law answers exactly as the law driven
+    /// directly with the same factor; 1 restores it.
+    #[test]
+    fn integral_factor_matches_the_law_driven_directly() -> Result<()> {
+        let mut direct = settings("pi").build()?;
+        let mut composed = ComposedServo::new(settings("pi").build()?);
+        direct.set_integral_factor(0.0)?;
+        composed.set_integral_factor(0.0)?;
+        let t = Targets {
+            modes: [ComponentMode::Stress(1.0); 3],
+        };
+        for k in 0..20u64 {
+            let o = obs(10 * k, 0.9 + 0.01 * k as f64);
+            let a = direct.command(&t, &o);
+            let b = composed.exchange(&t, &o)?;
+            assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "at {k}");
+        }
+        let mut pr = ComposedServo::new(settings("parrinello_rahman").build()?);
+        let e = format!(
+            "{:#}",
+            pr.set_integral_factor(0.0).expect_err("no integral term")
+        );
+        assert!(e.contains("probes.integral_factor"), "{e}");
         Ok(())
     }
 

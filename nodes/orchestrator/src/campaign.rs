@@ -659,6 +659,14 @@ impl CampaignFile {
         if !(0.0..=1.0).contains(&pb.integral_factor) {
             return Err(bad("probes.integral_factor", pb.integral_factor, "[0, 1]"));
         }
+        if pb.integral_factor != 1.0 && !self.run.compose_servo {
+            return Err(bad(
+                "probes.integral_factor",
+                pb.integral_factor,
+                "1 unless run.compose_servo = true (a servo process keeps its own gains; the \
+                 composed servo law can drop its integral term during a probe)",
+            ));
+        }
         if pb.control_steps > pb.max_steps {
             return Err(bad(
                 "probes.control_steps",

@@ -243,6 +243,10 @@ fn every_field_is_range_checked() {
             "probes.control_steps",
         ),
         ("[run]\nsnapshot_every = 2000000000\n", "run.snapshot_every"),
+        (
+            "[probes]\nintegral_factor = 0.5\n",
+            "probes.integral_factor",
+        ),
         ("[run]\nworkers = 0\n", "run.workers"),
         (
             "[run]\nworkers = 1000\noversubscribe = true\n",

@@ -532,6 +532,21 @@ impl dem_sim::programme::Controller for LinkCtl<'_> {
             })
     }
 
+    fn set_integral_factor(&mut self, factor: f64) -> dem_sim::SimResult<()> {
+        match &mut self.stage.link {
+            ServoLink::Composed(servo) => servo.set_integral_factor(factor).map_err(|e| {
+                dem_sim::SimError::invalid("probes.integral_factor", factor, format!("{e:#}"))
+            }),
+            ServoLink::Bus(_) if factor == 1.0 => Ok(()),
+            ServoLink::Bus(_) => Err(dem_sim::SimError::invalid(
+                "probes.integral_factor",
+                factor,
+                "1 with a servo process (its gains are its own): run the servo composed into \
+                 the simulator (dem-sim --compose-servo, campaign run.compose_servo = true)",
+            )),
+        }
+    }
+
     fn after_period(&mut self, lab: &mut Lab) -> dem_sim::SimResult<()> {
         self.periods += 1;
         let step = lab.sim.step;
