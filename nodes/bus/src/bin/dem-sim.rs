@@ -336,6 +336,20 @@ impl Stage {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    // The whole node runs on a thread of the engine's pool (RAYON_NUM_THREADS threads): the
+    // engine's parallel passes then start on a pool thread, and with one thread they run
+    // inline. Called from outside the pool, every pass (several per step) would be handed to a
+    // pool thread and waited for, a wake-up per pass: measured, that doubled the time of a
+    // 5600-disk probe on one thread and cost a fifth of it in system time.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .thread_name(|k| format!("dem-sim-{k}"))
+        .build()
+        .context("starting the engine's thread pool")?;
+    pool.install(move || node(args))
+}
+
+/// The node, on a thread of the engine's pool.
+fn node(args: Args) -> Result<()> {
     if !args.serve && (args.checkpoint.is_none() || args.periods.is_none()) {
         bail!("--checkpoint and --periods are required (unless --serve)");
     }
