@@ -78,6 +78,14 @@ fn cpu_seconds(pid: u32) -> Option<f64> {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    // on a thread of the engine's pool, as dem-sim runs (see there)
+    let pool = rayon::ThreadPoolBuilder::new()
+        .build()
+        .context("starting the engine's thread pool")?;
+    pool.install(move || bench(args))
+}
+
+fn bench(args: Args) -> Result<()> {
     let base = lab(&args)?;
     // (a) in process
     let mut a = base.clone();
