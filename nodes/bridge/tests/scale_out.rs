@@ -390,8 +390,8 @@ fn a_remote_worker_killed_mid_probe_has_its_job_requeued() {
             })
         });
         if running {
-            // let the probe start on the remote simulator, then kill the whole remote worker
-            std::thread::sleep(Duration::from_millis(300));
+            // kill the whole remote worker at once: its job (checkpoint transfer and probe)
+            // takes a few hundred milliseconds at most, so waiting could let it finish
             let pid = agent.0.id();
             agent.kill();
             break pid;
@@ -946,12 +946,12 @@ fn a_remote_workers_topics_are_in_the_campaign_mcap() {
     let local = recorder_summary(&out.join(format!("logs/{name}_w0.recorder.log")));
     eprintln!("remote worker's recording: {remote}\nlocal worker's recording: {local}");
     let count = |v: &Value, topic: &str| v["messages"][topic].as_u64().unwrap_or(0);
-    for topic in ["cell_state", "job_progress"] {
-        assert!(
-            count(&remote, topic) > 0,
-            "no remote {topic} recorded: {remote}"
-        );
-    }
+    // job_progress comes every 100 control periods of a job, and the remote worker's probes
+    // may all be shorter than that; cell_state comes every period
+    assert!(
+        count(&remote, "cell_state") > 0,
+        "no remote cell_state recorded: {remote}"
+    );
     let file = PathBuf::from(remote["file"].as_str().unwrap());
     assert!(
         std::fs::metadata(&file).is_ok_and(|m| m.len() > 0),
