@@ -115,6 +115,28 @@ fn servo(run: &str, name: &str, law: &str, extra: &[&str]) -> Child {
     Child::spawn(&node_binary("dem-servo"), &args)
 }
 
+/// `dem-sim` running one stage of `periods` from the fixture in run `run`: lateral stress 1,
+/// axial strain rate `rate`, its trajectory written to `traj`; `extra` flags appended.
+fn sim_stage(run: &str, rate: f64, periods: u64, traj: &std::path::Path, extra: &[&str]) -> Child {
+    let targets_arg = format!("stress:1,rate:{rate},stress:0");
+    let periods = periods.to_string();
+    let fixture = fixture();
+    let mut args = vec![
+        "--run",
+        run,
+        "--checkpoint",
+        fixture.to_str().unwrap(),
+        "--targets",
+        &targets_arg,
+        "--periods",
+        &periods,
+        "--trajectory",
+        traj.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    Child::spawn(&node_binary("dem-sim"), &args)
+}
+
 #[test]
 fn servo_kill_restart_and_swap_keep_the_trajectory_bit_identical() {
     let run = format!("lockstep_{}", std::process::id());
@@ -132,25 +154,7 @@ fn servo_kill_restart_and_swap_keep_the_trajectory_bit_identical() {
 
     let mut first = servo(&run, "servo_a", "pi", &["--until-step", &until]);
     std::thread::sleep(Duration::from_millis(200));
-    let rate = format!("{}", 1e-3 / t0);
-    let targets_arg = format!("stress:1,rate:{rate},stress:0");
-    let sim = Child::spawn(
-        &node_binary("dem-sim"),
-        &[
-            "--run",
-            &run,
-            "--checkpoint",
-            fixture().to_str().unwrap(),
-            "--targets",
-            &targets_arg,
-            "--periods",
-            &periods.to_string(),
-            "--trajectory",
-            traj.to_str().unwrap(),
-            "--max-pause-s",
-            "60",
-        ],
-    );
+    let sim = sim_stage(&run, 1e-3 / t0, periods, &traj, &["--max-pause-s", "60"]);
     std::thread::sleep(Duration::from_millis(60));
     first.kill(); // SIGKILL mid-run: no clean-up, its command may or may not have gone out
     std::thread::sleep(Duration::from_millis(400)); // the simulator pauses
@@ -229,33 +233,19 @@ fn composed_servo_gives_the_in_process_trajectory() {
     let dir = std::env::temp_dir().join(&run);
     std::fs::create_dir_all(&dir).unwrap();
     let traj = dir.join("trajectory.csv");
-    let rate = format!("{}", 1e-3 / t0);
-    let targets_arg = format!("stress:1,rate:{rate},stress:0");
     let (m, r, x) = (MODULUS.to_string(), RELAX.to_string(), MAX_RATE.to_string());
-    let sim = Child::spawn(
-        &node_binary("dem-sim"),
-        &[
-            "--run",
-            &run,
-            "--checkpoint",
-            fixture().to_str().unwrap(),
-            "--targets",
-            &targets_arg,
-            "--periods",
-            &periods.to_string(),
-            "--trajectory",
-            traj.to_str().unwrap(),
-            "--compose-servo",
-            "--servo-law",
-            "pi",
-            "--servo-modulus",
-            &m,
-            "--servo-relax-time",
-            &r,
-            "--servo-max-rate",
-            &x,
-        ],
-    );
+    let composed = [
+        "--compose-servo",
+        "--servo-law",
+        "pi",
+        "--servo-modulus",
+        &m,
+        "--servo-relax-time",
+        &r,
+        "--servo-max-rate",
+        &x,
+    ];
+    let sim = sim_stage(&run, 1e-3 / t0, periods, &traj, &composed);
     let (ok, out) = sim.finish(Duration::from_secs(120));
     assert!(ok, "dem-sim failed: {out}");
     let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
@@ -334,25 +324,7 @@ fn a_gain_change_at_a_named_step_is_logged_and_reproducible() {
             &until,
         ],
     );
-    let rate = format!("{}", 1e-3 / t0);
-    let targets_arg = format!("stress:1,rate:{rate},stress:0");
-    let sim = Child::spawn(
-        &node_binary("dem-sim"),
-        &[
-            "--run",
-            &run,
-            "--checkpoint",
-            fixture().to_str().unwrap(),
-            "--targets",
-            &targets_arg,
-            "--periods",
-            &periods.to_string(),
-            "--trajectory",
-            traj.to_str().unwrap(),
-            "--max-pause-s",
-            "60",
-        ],
-    );
+    let sim = sim_stage(&run, 1e-3 / t0, periods, &traj, &["--max-pause-s", "60"]);
     let (ok, out) = sim.finish(Duration::from_secs(120));
     first.terminate(Duration::from_secs(5));
     second.terminate(Duration::from_secs(5));
@@ -421,30 +393,17 @@ fn a_setpoint_change_at_a_named_step_is_applied_and_reproducible() {
     let service =
         dem_bus::ports::pubsub::<SetpointCommand>(&node, &run, dem_msgs::topics::SETPOINT).unwrap();
     let publisher = service.publisher_builder().create().unwrap();
-    let targets_arg = format!("stress:1,rate:{axial},stress:0");
     let (m, r, x) = (MODULUS.to_string(), RELAX.to_string(), MAX_RATE.to_string());
-    let sim = Child::spawn(
-        &node_binary("dem-sim"),
-        &[
-            "--run",
-            &run,
-            "--checkpoint",
-            fixture().to_str().unwrap(),
-            "--targets",
-            &targets_arg,
-            "--periods",
-            &periods.to_string(),
-            "--trajectory",
-            traj.to_str().unwrap(),
-            "--compose-servo",
-            "--servo-modulus",
-            &m,
-            "--servo-relax-time",
-            &r,
-            "--servo-max-rate",
-            &x,
-        ],
-    );
+    let composed = [
+        "--compose-servo",
+        "--servo-modulus",
+        &m,
+        "--servo-relax-time",
+        &r,
+        "--servo-max-rate",
+        &x,
+    ];
+    let sim = sim_stage(&run, axial, periods, &traj, &composed);
     let t = std::time::Instant::now();
     while service.dynamic_config().number_of_subscribers() == 0 {
         assert!(
