@@ -297,7 +297,7 @@ fn launch_scripts_resolve() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts");
     for name in [
         "small_campaign.toml",
-        "small_campaign_p_servo.toml",
+        "small_campaign_pi_servo.toml",
         "paper_campaign.toml",
         "bench_probes_5600.toml",
         "repro_a4.toml",

@@ -237,7 +237,9 @@ impl Default for Reference {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CostModel {
-    /// Lock-step round trip per servo command, microseconds, >= 0 (0: servo in process).
+    /// Cost of one servo command, microseconds, >= 0: the lock-step round trip with a servo
+    /// process, or, for a servo composed into the simulator, the stress and the law it
+    /// evaluates (0: commands free).
     pub round_trip_us: f64,
     /// Engine time per particle-step, nanoseconds, > 0.
     pub particle_step_ns: f64,

@@ -2,8 +2,12 @@
 //! chosen from the charts of launch_scripts/study_small.toml) keep the probe strains within the
 //! stated bound, 1% of |deps| (aggregate relative error), of a tight reference on the scene's
 //! second investigation point: all the chosen settings together, not one knob at a time.
-//! The reference is the study's (c = 0.05, ramp 0.0625 P/t0, tolerances 1e-5, the servo
-//! consulted every step). The paper scene's check is the ignored test below.
+//! The reference is the study's (c = 0.05, tolerances 10x tighter than the scene's, the servo
+//! consulted every step) with a slow probe ramp: for the small scene the slowest ramp of the
+//! rate studies, 0.0039 P/t0, which with the scenes' proportional probe servo is the
+//! quasi-static limit at 1000 disks. The paper scene's check is the ignored test below; its
+//! reference ramp is 0.0156 P/t0, because at 5600 disks every setting, however slow its ramp,
+//! differs from a 0.0039 reference by about 1% (docs/speed_accuracy.md, study_paper.toml).
 
 use std::path::{Path, PathBuf};
 
@@ -13,17 +17,20 @@ fn launch_scripts() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts")
 }
 
-/// Runs the scene's own settings (one setting: its own `c`) against the reference; returns the
-/// error.
-fn defaults_error(campaign: &str, point: usize) -> f64 {
+/// Runs the scene's own settings (one setting: its own `c`) against the reference with a probe
+/// ramp of `reference_ramp` (P/t0); returns the error.
+fn defaults_error(campaign: &str, point: usize, reference_ramp: f64) -> f64 {
     let dir = tempfile::tempdir().expect("temp dir");
     let campaign_path = launch_scripts().join(campaign);
     let resolved = dem_orchestrator::campaign::CampaignFile::load(&campaign_path)
         .and_then(|f| f.resolve())
         .expect("the scene resolves");
     let c = resolved.preparation.time_step.c;
-    // the reference's ramp is 0.0625 P/t0 whatever the scene's ramp rate
-    let ramp_factor = 0.0625 / resolved.ramp_rate;
+    let ramp_factor = reference_ramp / resolved.ramp_rate;
+    assert!(
+        resolved.probes.integral_factor == 0.0,
+        "the scenes' probe servo is proportional (probes.integral_factor = 0)"
+    );
     let text = format!(
         r#"
 name = "defaults"
@@ -69,7 +76,7 @@ values = [{c}]
 
 #[test]
 fn small_scene_defaults_meet_the_bound() {
-    let e = defaults_error("small_campaign.toml", 1);
+    let e = defaults_error("small_campaign.toml", 1, 0.00390625);
     assert!(
         e <= 0.01,
         "deps error of the small scene's defaults {e:e} > 1%"
@@ -77,9 +84,9 @@ fn small_scene_defaults_meet_the_bound() {
 }
 
 #[test]
-#[ignore = "the paper scene: 5600 disks, about 5 minutes on 2 cores (measured 0.52%)"]
+#[ignore = "the paper scene: 5600 disks, about 3 minutes on 2 cores (measured 0.54%)"]
 fn paper_scene_defaults_meet_the_bound() {
-    let e = defaults_error("paper_campaign.toml", 3);
+    let e = defaults_error("paper_campaign.toml", 3, 0.015625);
     assert!(
         e <= 0.01,
         "deps error of the paper scene's defaults {e:e} > 1%"
