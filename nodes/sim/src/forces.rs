@@ -25,10 +25,20 @@
 //! contact from `u_T = 0` (the first frictionless pass after a frictional one clears what
 //! friction left). The gather path [`contact_forces`] keeps the general loop, which writes
 //! `u_T = 0` pair by pair without friction: the same state.
+//!
+//! The engine's pass evaluates the pairs in batches of [`LANES`], one pair per SIMD lane
+//! (with AVX2 where the CPU has it, chosen at run time; see [`PairLoop`]). Every lane does the
+//! scalar kernel's IEEE operations in the same order, and the per-disk sums are added pair by
+//! pair in list order, so every [`PairLoop`] gives the same bits.
 
 use rayon::prelude::*;
 
 use crate::cell::{Mat2, Vec2};
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+mod batch;
+pub use batch::{LANES, PairLoop};
 
 use crate::neighbors::Pair;
 use crate::params::ContactLaw;
@@ -47,8 +57,10 @@ pub struct WorstOverlap {
 }
 
 /// What the pair loop reads of a disk, packed together for locality (one cache line per disk
-/// instead of one per array).
+/// instead of one per array). `repr(C)`: the batched pair loop reads `[r, v]` and
+/// `[v.y, omega, radius, inv_diameter]` as two runs of four doubles.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
 pub struct Body {
     /// Physical position `r = H s` (length).
     pub r: Vec2,
@@ -311,7 +323,7 @@ pub fn contact_forces(
 /// each disk into `acc` (zeroed first), in pair order; updates `u_T`. Without friction
 /// (`mu = 0`) a loop of its own evaluates the normal forces alone and leaves `u_T` at zero
 /// (see the module documentation). Returns the worst overlap with its pair index relative to
-/// `pairs`.
+/// `pairs`. Runs the fastest pair loop of the CPU ([`PairLoop::fastest`]).
 #[allow(clippy::too_many_arguments)]
 pub fn contact_forces_accumulate(
     inp: &ForceInputs<'_>,
@@ -322,20 +334,66 @@ pub fn contact_forces_accumulate(
     ftan: &mut [f64],
     acc: &mut [Accumulated],
 ) -> WorstOverlap {
+    let which = PairLoop::fastest();
+    contact_forces_accumulate_with(which, inp, particles, pairs, ut, fnorm, ftan, acc)
+}
+
+/// [`contact_forces_accumulate`] with the pair loop `which` (every one gives the same bits;
+/// one the CPU lacks falls back to [`PairLoop::Batched`]).
+#[allow(clippy::too_many_arguments)]
+pub fn contact_forces_accumulate_with(
+    which: PairLoop,
+    inp: &ForceInputs<'_>,
+    particles: &Particles,
+    pairs: &[Pair],
+    ut: &mut [f64],
+    fnorm: &mut [f64],
+    ftan: &mut [f64],
+    acc: &mut [Accumulated],
+) -> WorstOverlap {
+    let kernel = Kernel::new(inp, particles);
     if inp.law.mu > 0.0 {
-        return accumulate(inp, particles, pairs, ut, fnorm, ftan, acc);
+        if which == PairLoop::Scalar {
+            return accumulate(inp, particles, pairs, ut, fnorm, ftan, acc);
+        }
+        let s = batch::PairState {
+            pairs,
+            ut: Some(ut),
+            fnorm,
+            ftan,
+        };
+        return if kernel.damped {
+            batch::dispatch::<true, true>(which, &kernel, s, acc)
+        } else {
+            batch::dispatch::<true, false>(which, &kernel, s, acc)
+        };
     }
     clear_history(ut);
-    if inp.law.zeta > 0.0 {
-        accumulate_frictionless::<true>(inp, particles, pairs, fnorm, ftan, acc)
+    let damped = kernel.damped;
+    if which == PairLoop::Scalar {
+        return if damped {
+            accumulate_frictionless::<true>(inp, particles, pairs, fnorm, ftan, acc)
+        } else {
+            accumulate_frictionless::<false>(inp, particles, pairs, fnorm, ftan, acc)
+        };
+    }
+    let s = batch::PairState {
+        pairs,
+        ut: None,
+        fnorm,
+        ftan,
+    };
+    if damped {
+        batch::dispatch::<false, true>(which, &kernel, s, acc)
     } else {
-        accumulate_frictionless::<false>(inp, particles, pairs, fnorm, ftan, acc)
+        batch::dispatch::<false, false>(which, &kernel, s, acc)
     }
 }
 
-/// [`contact_forces_accumulate`] with friction. Out of line, so that it compiles to the same
-/// loop as before the frictionless one existed (inlined into the dispatcher, register
-/// allocation around it changed and the step got about 6 % slower).
+/// [`contact_forces_accumulate`] with friction, one pair at a time ([`PairLoop::Scalar`],
+/// the reference of the batched loops). Out of line, so that it compiles to the same loop as
+/// before the frictionless one existed (inlined into the dispatcher, register allocation
+/// around it changed and the step got about 6 % slower).
 #[inline(never)]
 fn accumulate(
     inp: &ForceInputs<'_>,
@@ -374,8 +432,9 @@ fn accumulate(
     worst
 }
 
-/// [`contact_forces_accumulate`] without friction: net normal forces only (the sums of
-/// tangential forces stay 0, hence no torque).
+/// [`contact_forces_accumulate`] without friction, one pair at a time
+/// ([`PairLoop::Scalar`]): net normal forces only (the sums of tangential forces stay 0, hence
+/// no torque).
 #[inline(never)]
 fn accumulate_frictionless<const DAMPED: bool>(
     inp: &ForceInputs<'_>,
@@ -408,11 +467,16 @@ fn accumulate_frictionless<const DAMPED: bool>(
     worst
 }
 
-/// Net force and sum of tangential forces of one disk, accumulated in pair order.
+/// Net force and sum of tangential forces of one disk, accumulated in pair order. Four
+/// doubles (`repr(C)`, with a padding one), so that the batched pair loop adds a pair to a
+/// disk with one 256-bit register.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
 pub struct Accumulated {
     /// Net contact force.
     pub force: Vec2,
     /// Sum of the tangential forces of the disk's pairs (torque = -R * this).
     pub ft_sum: f64,
+    /// Padding; stays 0.
+    pad: f64,
 }

@@ -17,6 +17,9 @@
 //! sees the same pairs and contacts, so laws that differ only in what they model (`--mu 0`,
 //! `--zeta 0`) are compared on identical geometry.
 //!
+//! `--pair-loop scalar|batched|avx2` picks the implementation of the pair loop that
+//! `--forces-only` times (default: the fastest the CPU runs; all give the same bits).
+//!
 //! `--calibrate-parallel` instead times a trivially parallel compute loop (a sum of square
 //! roots) on 1 thread and on `--threads` threads (all cores if `--threads 1`) and prints the
 //! speed-up, the ceiling against which the engine's own parallel speed-up can be judged.
@@ -26,7 +29,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail, ensure};
 use clap::Parser;
-use dem_sim::forces::{Accumulated, Body, ForceInputs, contact_forces_accumulate};
+use dem_sim::forces::{Accumulated, Body, ForceInputs, PairLoop, contact_forces_accumulate_with};
 use dem_sim::lammps::{self, MassConvention};
 use dem_sim::{Cell, ContactLaw, DampingModel, Engine, Mat2, Particles, SimState, Vec2};
 use rayon::prelude::*;
@@ -77,12 +80,28 @@ struct Args {
     /// (one thread; see the module documentation).
     #[arg(long)]
     forces_only: bool,
+    /// Pair loop of --forces-only: scalar, batched (baseline instruction set) or avx2;
+    /// default: the fastest the CPU runs.
+    #[arg(long, value_parser = parse_pair_loop)]
+    pair_loop: Option<PairLoop>,
     /// Instead of the engine, time a trivially parallel loop on 1 and on --threads threads.
     #[arg(long)]
     calibrate_parallel: bool,
     /// Elements of the --calibrate-parallel loop.
     #[arg(long, default_value_t = 100_000_000)]
     calibrate_elements: u64,
+}
+
+/// The `--pair-loop` names.
+fn parse_pair_loop(name: &str) -> Result<PairLoop, String> {
+    match name {
+        "scalar" => Ok(PairLoop::Scalar),
+        "batched" => Ok(PairLoop::Batched),
+        "avx2" => Ok(PairLoop::BatchedAvx2),
+        other => Err(format!(
+            "unknown pair loop {other:?} (scalar, batched, avx2)"
+        )),
+    }
 }
 
 /// A JSON number (`null` for non-finite values).
@@ -189,7 +208,12 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         engine.ensure_ready(&mut state)?;
         if args.forces_only {
             let cpu0 = thread_cpu_seconds();
-            let seconds = forces_only(&mut state, args.steps);
+            let which = args.pair_loop.unwrap_or_else(PairLoop::fastest);
+            ensure!(
+                which.is_available(),
+                "--pair-loop {which:?} is not available on this CPU"
+            );
+            let seconds = forces_only(&mut state, args.steps, which);
             return Ok((seconds, 0, cpu_since(cpu0)));
         }
         for _ in 0..args.warmup {
@@ -261,8 +285,9 @@ fn cpu_since(start: Option<f64>) -> Option<f64> {
 }
 
 /// Seconds for `evaluations` passes of the contact-force stage over the whole Verlet list of
-/// `state`, positions and velocities frozen (the tangential history still evolves).
-fn forces_only(state: &mut SimState, evaluations: u64) -> f64 {
+/// `state` with the pair loop `which`, positions and velocities frozen (the tangential history
+/// still evolves).
+fn forces_only(state: &mut SimState, evaluations: u64, which: PairLoop) -> f64 {
     let bodies = Body::collect(&state.particles, &state.cell.h);
     let mut acc = vec![Accumulated::default(); state.particles.len()];
     let SimState {
@@ -282,7 +307,8 @@ fn forces_only(state: &mut SimState, evaluations: u64) -> f64 {
     };
     let start = Instant::now();
     for _ in 0..evaluations {
-        std::hint::black_box(contact_forces_accumulate(
+        std::hint::black_box(contact_forces_accumulate_with(
+            which,
             &inputs,
             particles,
             &neighbors.pairs,

@@ -1,0 +1,225 @@
+//! The batch evaluator of [`super::batch`] written with AVX2 intrinsics: [`LANES`] = 4 pairs,
+//! one per lane of a 256-bit register of doubles.
+//!
+//! Each disk's values are read with two 256-bit loads (`[x, y, v_x, v_y]` and
+//! `[v_y, omega, R, 1/2R]`) and transposed into one register per quantity. The arithmetic is
+//! that of [`Kernel::pair`] operation for operation (no FMA: none is enabled); branches become
+//! masks, and lanes whose pair is not touching are set to the scalar outcome.
+
+use std::arch::x86_64::*;
+
+use super::batch::{Batch, LANES};
+use super::{Accumulated, Body, Kernel};
+use crate::neighbors::Pair;
+
+/// `[x, y, v_x, v_y]` of a disk (one 256-bit load).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn head(b: &Body) -> __m256d {
+    _mm256_setr_pd(b.r.x, b.r.y, b.v.x, b.v.y)
+}
+
+/// `[v_y, omega, R, 1/2R]` of a disk (one 256-bit load).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn tail(b: &Body) -> __m256d {
+    _mm256_setr_pd(b.v.y, b.omega, b.radius, b.inv_diameter)
+}
+
+/// Transposes four rows of four doubles into four columns (exact: moves bits only).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn transpose(r: [__m256d; 4]) -> [__m256d; 4] {
+    let t0 = _mm256_unpacklo_pd(r[0], r[1]);
+    let t1 = _mm256_unpackhi_pd(r[0], r[1]);
+    let t2 = _mm256_unpacklo_pd(r[2], r[3]);
+    let t3 = _mm256_unpackhi_pd(r[2], r[3]);
+    [
+        _mm256_permute2f128_pd::<0x20>(t0, t2),
+        _mm256_permute2f128_pd::<0x20>(t1, t3),
+        _mm256_permute2f128_pd::<0x31>(t0, t2),
+        _mm256_permute2f128_pd::<0x31>(t1, t3),
+    ]
+}
+
+/// Lane-wise `f64::max` (IEEE maxNum): a NaN operand yields the other one.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn max_num(a: __m256d, b: __m256d) -> __m256d {
+    // vmaxpd returns its second operand when either is NaN; keep `a` where `b` is NaN
+    let m = _mm256_max_pd(a, b);
+    _mm256_blendv_pd(m, a, _mm256_cmp_pd::<_CMP_UNORD_Q>(b, b))
+}
+
+/// Lane-wise negation (flips the sign bit, as scalar `-x`).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn neg(a: __m256d) -> __m256d {
+    _mm256_xor_pd(a, _mm256_set1_pd(-0.0))
+}
+
+/// The first four doubles of `src` (at least 4 long) into a register.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn load(src: &[f64]) -> __m256d {
+    assert!(src.len() >= LANES);
+    // SAFETY: `src` holds at least 4 doubles (asserted); unaligned loads are allowed.
+    unsafe { _mm256_loadu_pd(src.as_ptr()) }
+}
+
+/// A register into the first four doubles of `dst` (at least 4 long).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn store(dst: &mut [f64], v: __m256d) {
+    assert!(dst.len() >= LANES);
+    // SAFETY: `dst` holds at least 4 writable doubles (asserted); unaligned stores are
+    // allowed.
+    unsafe { _mm256_storeu_pd(dst.as_mut_ptr(), v) }
+}
+
+/// `[force.x, force.y, ft_sum, pad]` of a disk's sums.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn load_sums(a: &Accumulated) -> __m256d {
+    // SAFETY: `Accumulated` is `repr(C)` of four doubles (`Vec2` is two contiguous doubles),
+    // so the reference covers 32 readable bytes; unaligned loads are allowed.
+    unsafe { _mm256_loadu_pd((a as *const Accumulated).cast::<f64>()) }
+}
+
+/// Writes `[force.x, force.y, ft_sum, pad]` of a disk's sums.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn store_sums(a: &mut Accumulated, v: __m256d) {
+    // SAFETY: as in `load_sums`, 32 writable bytes of four doubles.
+    unsafe { _mm256_storeu_pd((a as *mut Accumulated).cast::<f64>(), v) }
+}
+
+/// Adds the batch's forces to the disks' sums, pair by pair in order: `acc[i] -= f`,
+/// `acc[j] += f` on the force and `ft_sum += f_t` on both (the additions of the scalar
+/// loop, two lanes of a register at a time). `f` holds `[f_x, f_y, f_t, 0]` per pair, with
+/// `f_t = 0` without friction (whose sums then stay untouched: `x + 0 = x` for the `+0` they
+/// hold).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn scatter(acc: &mut [Accumulated], pairs: &[Pair], f: [__m256d; 4]) {
+    for (&p, f) in pairs.iter().zip(f) {
+        let ai = &mut acc[p.i as usize];
+        let a = load_sums(ai);
+        // lanes 0, 1 (force) and 3 (pad - 0): a - f; lane 2 (ft_sum): a + f
+        store_sums(
+            ai,
+            _mm256_blend_pd::<0b0100>(_mm256_sub_pd(a, f), _mm256_add_pd(a, f)),
+        );
+        let aj = &mut acc[p.j as usize];
+        store_sums(aj, _mm256_add_pd(load_sums(aj), f));
+    }
+}
+
+impl Kernel<'_> {
+    /// The contact law on the 4 pairs of `b`, with for every lane the bits of
+    /// [`Kernel::pair`] (with friction) or [`Kernel::pair_frictionless`]: writes their
+    /// contact state, adds their forces to `acc` in pair order and returns their overlap
+    /// ratios.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(super) fn batch_avx2<const FRICTIONAL: bool, const DAMPED: bool>(
+        &self,
+        b: Batch<'_>,
+        acc: &mut [Accumulated],
+    ) -> [f64; LANES] {
+        let (inp, law) = (self.inp, self.inp.law);
+        let p = [b.pairs[0], b.pairs[1], b.pairs[2], b.pairs[3]];
+        let bi = p.map(|q| &inp.bodies[q.i as usize]);
+        let bj = p.map(|q| &inp.bodies[q.j as usize]);
+        // [x, y, v_x, v_y]_j - [x, y, v_x, v_y]_i, then one register per component
+        let [dx, dy, dvx, dvy] = transpose([0, 1, 2, 3].map(|l| {
+            let (hi, hj) = (head(bi[l]), head(bj[l]));
+            _mm256_sub_pd(hj, hi)
+        }));
+        let [_, omega_i, r_i, inv_i] = transpose(bi.map(|b| tail(b)));
+        let [_, omega_j, r_j, inv_j] = transpose(bj.map(|b| tail(b)));
+        let shift = |n: [i16; 4]| {
+            let n = _mm_setr_epi32(n[0] as i32, n[1] as i32, n[2] as i32, n[3] as i32);
+            _mm256_cvtepi32_pd(n)
+        };
+        let n1 = shift(p.map(|q| q.n1));
+        let n2 = shift(p.map(|q| q.n2));
+        let splat = |x: f64| _mm256_set1_pd(x);
+        let (add, sub, mul) = (_mm256_add_pd, _mm256_sub_pd, _mm256_mul_pd);
+        let lx = add(
+            add(dx, mul(splat(self.a1.x), n1)),
+            mul(splat(self.a2.x), n2),
+        );
+        let ly = add(
+            add(dy, mul(splat(self.a1.y), n1)),
+            mul(splat(self.a2.y), n2),
+        );
+        let sum = add(r_i, r_j);
+        let d2 = add(mul(lx, lx), mul(ly, ly));
+        let nan = _mm256_cmp_pd::<_CMP_UNORD_Q>(d2, d2);
+        let apart = _mm256_or_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(d2, mul(sum, sum)), nan);
+        let dist = _mm256_sqrt_pd(d2);
+        let inv = _mm256_div_pd(splat(1.0), dist);
+        let (nx, ny) = (mul(lx, inv), mul(ly, inv));
+        let h = sub(sum, dist);
+        let l = inp.l;
+        let dvx = add(
+            add(dvx, mul(splat(l[(0, 0)]), lx)),
+            mul(splat(l[(0, 1)]), ly),
+        );
+        let dvy = add(
+            add(dvy, mul(splat(l[(1, 0)]), lx)),
+            mul(splat(l[(1, 1)]), ly),
+        );
+        let mut f_n = mul(splat(law.kn), h);
+        if DAMPED {
+            let alpha = if self.per_pair_alpha {
+                let m = &self.particles.mass;
+                let a = p.map(|q| law.alpha(m[q.i as usize], m[q.j as usize]));
+                _mm256_setr_pd(a[0], a[1], a[2], a[3])
+            } else {
+                splat(self.alpha_global)
+            };
+            f_n = sub(f_n, mul(alpha, add(mul(dvx, nx), mul(dvy, ny))));
+        }
+        // f64::max(f_n, 0.0): vmaxpd gives its second operand, 0, for a NaN f_n
+        let f_n = _mm256_max_pd(f_n, _mm256_setzero_pd());
+        let zero = _mm256_setzero_pd();
+        let (f_t, u) = match b.ut.as_deref() {
+            Some(ut) if FRICTIONAL => {
+                // t = (-n_y, n_x)
+                let spin = add(mul(omega_i, r_i), mul(omega_j, r_j));
+                let vt = sub(add(mul(neg(dvx), ny), mul(dvy, nx)), spin);
+                let u = add(load(ut), mul(vt, splat(inp.dt)));
+                let f_t = mul(neg(splat(law.kt)), u);
+                let bound = mul(splat(law.mu), f_n);
+                let sign = splat(-0.0);
+                // bound.copysign(f_t)
+                let clipped = _mm256_or_pd(_mm256_andnot_pd(sign, bound), _mm256_and_pd(sign, f_t));
+                let slips = _mm256_cmp_pd::<_CMP_GT_OQ>(_mm256_andnot_pd(sign, f_t), bound);
+                let u_clipped = mul(neg(clipped), splat(self.inv_kt));
+                (
+                    _mm256_blendv_pd(f_t, clipped, slips),
+                    _mm256_blendv_pd(u, u_clipped, slips),
+                )
+            }
+            _ => (zero, zero),
+        };
+        let fx = sub(mul(nx, f_n), mul(ny, f_t));
+        let fy = add(mul(ny, f_n), mul(nx, f_t));
+        let ratio = mul(h, max_num(inv_i, inv_j));
+        // apart: +0 everywhere; the ratio is infinite for NaN geometry, else 0
+        let apart_ratio = _mm256_and_pd(nan, splat(f64::INFINITY));
+        let keep = |x: __m256d| _mm256_andnot_pd(apart, x);
+        let f_t = keep(f_t);
+        if let Some(ut) = b.ut {
+            store(ut, keep(u));
+        }
+        store(b.fnorm, keep(f_n));
+        store(b.ftan, f_t);
+        scatter(acc, b.pairs, transpose([keep(fx), keep(fy), f_t, zero]));
+        let mut out = [0.0; LANES];
+        store(&mut out, _mm256_blendv_pd(ratio, apart_ratio, apart));
+        out
+    }
+}
