@@ -26,10 +26,11 @@
 //! friction left). The gather path [`contact_forces`] keeps the general loop, which writes
 //! `u_T = 0` pair by pair without friction: the same state.
 //!
-//! The engine's pass evaluates the pairs in batches of [`LANES`], one pair per SIMD lane
-//! (with AVX2 where the CPU has it, chosen at run time; see [`PairLoop`]). Every lane does the
-//! scalar kernel's IEEE operations in the same order, and the per-disk sums are added pair by
-//! pair in list order, so every [`PairLoop`] gives the same bits.
+//! On x86-64 CPUs with AVX2 (detected at run time; the binary stays portable) the engine's pass
+//! evaluates the pairs in batches of [`LANES`], one pair per SIMD lane; elsewhere it runs the
+//! scalar loop (see [`PairLoop`]). Every lane does the scalar kernel's IEEE operations in the
+//! same order, and the per-disk sums are added pair by pair in list order, so both loops give
+//! the same bits.
 
 use rayon::prelude::*;
 
@@ -37,8 +38,52 @@ use crate::cell::{Mat2, Vec2};
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
+#[cfg(target_arch = "x86_64")]
 mod batch;
-pub use batch::{LANES, PairLoop};
+
+/// Pairs per batch of the batched pair loop: one AVX2 register of doubles.
+pub const LANES: usize = 4;
+
+/// Which implementation evaluates the pair loop of [`contact_forces_accumulate_with`]. Both
+/// give bit-identical results; they differ only in speed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PairLoop {
+    /// One pair at a time, with branches: the portable reference.
+    Scalar,
+    /// Batches of [`LANES`] pairs with AVX2 intrinsics (x86-64 CPUs that have AVX2).
+    BatchedAvx2,
+}
+
+impl PairLoop {
+    /// Whether this implementation can run on the current CPU.
+    pub fn is_available(self) -> bool {
+        match self {
+            PairLoop::Scalar => true,
+            PairLoop::BatchedAvx2 => avx2_detected(),
+        }
+    }
+
+    /// The fastest implementation the current CPU runs.
+    pub fn fastest() -> Self {
+        if avx2_detected() {
+            PairLoop::BatchedAvx2
+        } else {
+            PairLoop::Scalar
+        }
+    }
+}
+
+/// Whether the CPU supports AVX2 (false on other architectures).
+fn avx2_detected() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
 
 use crate::neighbors::Pair;
 use crate::params::ContactLaw;
@@ -338,8 +383,8 @@ pub fn contact_forces_accumulate(
     contact_forces_accumulate_with(which, inp, particles, pairs, ut, fnorm, ftan, acc)
 }
 
-/// [`contact_forces_accumulate`] with the pair loop `which` (every one gives the same bits;
-/// one the CPU lacks falls back to [`PairLoop::Batched`]).
+/// [`contact_forces_accumulate`] with the pair loop `which` (both give the same bits; one the
+/// CPU lacks falls back to [`PairLoop::Scalar`]).
 #[allow(clippy::too_many_arguments)]
 pub fn contact_forces_accumulate_with(
     which: PairLoop,
@@ -351,42 +396,36 @@ pub fn contact_forces_accumulate_with(
     ftan: &mut [f64],
     acc: &mut [Accumulated],
 ) -> WorstOverlap {
-    let kernel = Kernel::new(inp, particles);
-    if inp.law.mu > 0.0 {
-        if which == PairLoop::Scalar {
-            return accumulate(inp, particles, pairs, ut, fnorm, ftan, acc);
-        }
+    let frictional = inp.law.mu > 0.0;
+    if !frictional {
+        clear_history(ut);
+    }
+    #[cfg(target_arch = "x86_64")]
+    if which == PairLoop::BatchedAvx2 {
+        let kernel = Kernel::new(inp, particles);
         let s = batch::PairState {
             pairs,
-            ut: Some(ut),
-            fnorm,
-            ftan,
+            ut: frictional.then_some(&mut *ut),
+            fnorm: &mut *fnorm,
+            ftan: &mut *ftan,
         };
-        return if kernel.damped {
-            batch::dispatch::<true, true>(which, &kernel, s, acc)
-        } else {
-            batch::dispatch::<true, false>(which, &kernel, s, acc)
+        let done = match (frictional, kernel.damped) {
+            (true, true) => batch::dispatch_avx2::<true, true>(&kernel, s, acc),
+            (true, false) => batch::dispatch_avx2::<true, false>(&kernel, s, acc),
+            (false, true) => batch::dispatch_avx2::<false, true>(&kernel, s, acc),
+            (false, false) => batch::dispatch_avx2::<false, false>(&kernel, s, acc),
         };
+        if let Some(worst) = done {
+            return worst;
+        }
     }
-    clear_history(ut);
-    let damped = kernel.damped;
-    if which == PairLoop::Scalar {
-        return if damped {
-            accumulate_frictionless::<true>(inp, particles, pairs, fnorm, ftan, acc)
-        } else {
-            accumulate_frictionless::<false>(inp, particles, pairs, fnorm, ftan, acc)
-        };
-    }
-    let s = batch::PairState {
-        pairs,
-        ut: None,
-        fnorm,
-        ftan,
-    };
-    if damped {
-        batch::dispatch::<false, true>(which, &kernel, s, acc)
+    let _ = which;
+    if frictional {
+        accumulate(inp, particles, pairs, ut, fnorm, ftan, acc)
+    } else if inp.law.zeta > 0.0 {
+        accumulate_frictionless::<true>(inp, particles, pairs, fnorm, ftan, acc)
     } else {
-        batch::dispatch::<false, false>(which, &kernel, s, acc)
+        accumulate_frictionless::<false>(inp, particles, pairs, fnorm, ftan, acc)
     }
 }
 

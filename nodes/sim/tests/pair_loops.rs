@@ -1,5 +1,5 @@
-//! The pair loops of the force pass ([`PairLoop`]: scalar reference, batched for the baseline
-//! instruction set, batched with AVX2 where the CPU has it) give bit-identical pair outputs
+//! The pair loops of the force pass ([`PairLoop`]: the scalar reference and the batched AVX2
+//! loop, where the CPU has AVX2) give bit-identical pair outputs
 //! (`u_T`, `F_N`, `F_T`), per-disk sums and worst overlaps, on the committed A4 packing with
 //! spins, velocities, a velocity gradient and stretched tangential histories that make contacts
 //! slip, for every contact law the engine specialises (frictional or not, damped or not,
@@ -110,7 +110,7 @@ fn assert_loops_agree(state: &SimState, bodies: &[Body], law: &ContactLaw, what:
 /// [`assert_loops_agree`] over the first `m` pairs.
 fn compare(state: &SimState, bodies: &[Body], law: &ContactLaw, m: usize, what: &str) -> Pass {
     let reference = run(PairLoop::Scalar, state, bodies, law, m);
-    for which in [PairLoop::Batched, PairLoop::BatchedAvx2] {
+    for which in [PairLoop::BatchedAvx2] {
         if !which.is_available() {
             eprintln!("{what}: {which:?} not available on this CPU, not compared");
             continue;

@@ -17,7 +17,7 @@
 //! sees the same pairs and contacts, so laws that differ only in what they model (`--mu 0`,
 //! `--zeta 0`) are compared on identical geometry.
 //!
-//! `--pair-loop scalar|batched|avx2` picks the implementation of the pair loop that
+//! `--pair-loop scalar|avx2` picks the implementation of the pair loop that
 //! `--forces-only` times (default: the fastest the CPU runs; all give the same bits).
 //!
 //! `--calibrate-parallel` instead times a trivially parallel compute loop (a sum of square
@@ -80,7 +80,7 @@ struct Args {
     /// (one thread; see the module documentation).
     #[arg(long)]
     forces_only: bool,
-    /// Pair loop of --forces-only: scalar, batched (baseline instruction set) or avx2;
+    /// Pair loop of --forces-only: scalar or avx2;
     /// default: the fastest the CPU runs.
     #[arg(long, value_parser = parse_pair_loop)]
     pair_loop: Option<PairLoop>,
@@ -96,11 +96,8 @@ struct Args {
 fn parse_pair_loop(name: &str) -> Result<PairLoop, String> {
     match name {
         "scalar" => Ok(PairLoop::Scalar),
-        "batched" => Ok(PairLoop::Batched),
         "avx2" => Ok(PairLoop::BatchedAvx2),
-        other => Err(format!(
-            "unknown pair loop {other:?} (scalar, batched, avx2)"
-        )),
+        other => Err(format!("unknown pair loop {other:?} (scalar, avx2)")),
     }
 }
 

@@ -8,7 +8,8 @@
 
 use std::arch::x86_64::*;
 
-use super::batch::{Batch, LANES};
+use super::LANES;
+use super::batch::Batch;
 use super::{Accumulated, Body, Kernel};
 use crate::neighbors::Pair;
 
