@@ -25,10 +25,65 @@
 //! contact from `u_T = 0` (the first frictionless pass after a frictional one clears what
 //! friction left). The gather path [`contact_forces`] keeps the general loop, which writes
 //! `u_T = 0` pair by pair without friction: the same state.
+//!
+//! On x86-64 CPUs with AVX2 (detected at run time; the binary stays portable) the engine's pass
+//! evaluates the pairs in batches of [`LANES`], one pair per SIMD lane; elsewhere it runs the
+//! scalar loop (see [`PairLoop`]). Every lane does the scalar kernel's IEEE operations in the
+//! same order, and the per-disk sums are added pair by pair in list order, so both loops give
+//! the same bits.
 
 use rayon::prelude::*;
 
 use crate::cell::{Mat2, Vec2};
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod batch;
+
+/// Pairs per batch of the batched pair loop: one AVX2 register of doubles.
+pub const LANES: usize = 4;
+
+/// Which implementation evaluates the pair loop of [`contact_forces_accumulate_with`]. Both
+/// give bit-identical results; they differ only in speed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PairLoop {
+    /// One pair at a time, with branches: the portable reference.
+    Scalar,
+    /// Batches of [`LANES`] pairs with AVX2 intrinsics (x86-64 CPUs that have AVX2).
+    BatchedAvx2,
+}
+
+impl PairLoop {
+    /// Whether this implementation can run on the current CPU.
+    pub fn is_available(self) -> bool {
+        match self {
+            PairLoop::Scalar => true,
+            PairLoop::BatchedAvx2 => avx2_detected(),
+        }
+    }
+
+    /// The fastest implementation the current CPU runs.
+    pub fn fastest() -> Self {
+        if avx2_detected() {
+            PairLoop::BatchedAvx2
+        } else {
+            PairLoop::Scalar
+        }
+    }
+}
+
+/// Whether the CPU supports AVX2 (false on other architectures).
+fn avx2_detected() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
 
 use crate::neighbors::Pair;
 use crate::params::ContactLaw;
@@ -47,8 +102,10 @@ pub struct WorstOverlap {
 }
 
 /// What the pair loop reads of a disk, packed together for locality (one cache line per disk
-/// instead of one per array).
+/// instead of one per array). `repr(C)`: the batched pair loop reads `[r, v]` and
+/// `[v.y, omega, radius, inv_diameter]` as two runs of four doubles.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
 pub struct Body {
     /// Physical position `r = H s` (length).
     pub r: Vec2,
@@ -311,7 +368,7 @@ pub fn contact_forces(
 /// each disk into `acc` (zeroed first), in pair order; updates `u_T`. Without friction
 /// (`mu = 0`) a loop of its own evaluates the normal forces alone and leaves `u_T` at zero
 /// (see the module documentation). Returns the worst overlap with its pair index relative to
-/// `pairs`.
+/// `pairs`. Runs the fastest pair loop of the CPU ([`PairLoop::fastest`]).
 #[allow(clippy::too_many_arguments)]
 pub fn contact_forces_accumulate(
     inp: &ForceInputs<'_>,
@@ -322,20 +379,60 @@ pub fn contact_forces_accumulate(
     ftan: &mut [f64],
     acc: &mut [Accumulated],
 ) -> WorstOverlap {
-    if inp.law.mu > 0.0 {
-        return accumulate(inp, particles, pairs, ut, fnorm, ftan, acc);
+    let which = PairLoop::fastest();
+    contact_forces_accumulate_with(which, inp, particles, pairs, ut, fnorm, ftan, acc)
+}
+
+/// [`contact_forces_accumulate`] with the pair loop `which` (both give the same bits; one the
+/// CPU lacks falls back to [`PairLoop::Scalar`]).
+#[allow(clippy::too_many_arguments)]
+pub fn contact_forces_accumulate_with(
+    which: PairLoop,
+    inp: &ForceInputs<'_>,
+    particles: &Particles,
+    pairs: &[Pair],
+    ut: &mut [f64],
+    fnorm: &mut [f64],
+    ftan: &mut [f64],
+    acc: &mut [Accumulated],
+) -> WorstOverlap {
+    let frictional = inp.law.mu > 0.0;
+    if !frictional {
+        clear_history(ut);
     }
-    clear_history(ut);
-    if inp.law.zeta > 0.0 {
+    #[cfg(target_arch = "x86_64")]
+    if which == PairLoop::BatchedAvx2 {
+        let kernel = Kernel::new(inp, particles);
+        let s = batch::PairState {
+            pairs,
+            ut: frictional.then_some(&mut *ut),
+            fnorm: &mut *fnorm,
+            ftan: &mut *ftan,
+        };
+        let done = match (frictional, kernel.damped) {
+            (true, true) => batch::dispatch_avx2::<true, true>(&kernel, s, acc),
+            (true, false) => batch::dispatch_avx2::<true, false>(&kernel, s, acc),
+            (false, true) => batch::dispatch_avx2::<false, true>(&kernel, s, acc),
+            (false, false) => batch::dispatch_avx2::<false, false>(&kernel, s, acc),
+        };
+        if let Some(worst) = done {
+            return worst;
+        }
+    }
+    let _ = which;
+    if frictional {
+        accumulate(inp, particles, pairs, ut, fnorm, ftan, acc)
+    } else if inp.law.zeta > 0.0 {
         accumulate_frictionless::<true>(inp, particles, pairs, fnorm, ftan, acc)
     } else {
         accumulate_frictionless::<false>(inp, particles, pairs, fnorm, ftan, acc)
     }
 }
 
-/// [`contact_forces_accumulate`] with friction. Out of line, so that it compiles to the same
-/// loop as before the frictionless one existed (inlined into the dispatcher, register
-/// allocation around it changed and the step got about 6 % slower).
+/// [`contact_forces_accumulate`] with friction, one pair at a time ([`PairLoop::Scalar`],
+/// the reference of the batched loops). Out of line, so that it compiles to the same loop as
+/// before the frictionless one existed (inlined into the dispatcher, register allocation
+/// around it changed and the step got about 6 % slower).
 #[inline(never)]
 fn accumulate(
     inp: &ForceInputs<'_>,
@@ -374,8 +471,9 @@ fn accumulate(
     worst
 }
 
-/// [`contact_forces_accumulate`] without friction: net normal forces only (the sums of
-/// tangential forces stay 0, hence no torque).
+/// [`contact_forces_accumulate`] without friction, one pair at a time
+/// ([`PairLoop::Scalar`]): net normal forces only (the sums of tangential forces stay 0, hence
+/// no torque).
 #[inline(never)]
 fn accumulate_frictionless<const DAMPED: bool>(
     inp: &ForceInputs<'_>,
@@ -408,11 +506,16 @@ fn accumulate_frictionless<const DAMPED: bool>(
     worst
 }
 
-/// Net force and sum of tangential forces of one disk, accumulated in pair order.
+/// Net force and sum of tangential forces of one disk, accumulated in pair order. Four
+/// doubles (`repr(C)`, with a padding one), so that the batched pair loop adds a pair to a
+/// disk with one 256-bit register.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
 pub struct Accumulated {
     /// Net contact force.
     pub force: Vec2,
     /// Sum of the tangential forces of the disk's pairs (torque = -R * this).
     pub ft_sum: f64,
+    /// Padding; stays 0.
+    pad: f64,
 }

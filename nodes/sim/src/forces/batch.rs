@@ -1,0 +1,141 @@
+//! The engine's pair loop evaluated [`LANES`] pairs at a time, branch-free, one pair per lane
+//! of a 256-bit AVX2 register ([`super::avx2`]), on x86-64 CPUs that have AVX2.
+//!
+//! Every lane performs exactly the IEEE operations of [`Kernel::pair`] (or
+//! [`Kernel::pair_frictionless`]) on its pair, in the same order, and the outcome of a pair
+//! that is not touching is selected to be the scalar one (`u_T = 0`, zero forces, ratio 0, or
+//! infinite for NaN geometry). No fused multiply-add is used (none is enabled, and Rust never
+//! contracts), so a batch gives the bits of the scalar loop. The per-disk sums are then added
+//! serially, in pair order, exactly as the scalar loop adds them.
+
+use super::{Accumulated, Kernel, LANES, WorstOverlap};
+use crate::cell::Vec2;
+use crate::neighbors::Pair;
+
+/// The per-pair slices a pass reads and writes (the contact state of the neighbour list).
+pub(super) struct PairState<'s> {
+    /// Candidate pairs.
+    pub pairs: &'s [Pair],
+    /// Tangential displacement of each pair (length); `None` without friction (not touched).
+    pub ut: Option<&'s mut [f64]>,
+    /// Normal force of each pair (written).
+    pub fnorm: &'s mut [f64],
+    /// Tangential force of each pair (written).
+    pub ftan: &'s mut [f64],
+}
+
+/// Adds the force `f` on `j` (and `-f` on `i`) of pair `p` and, with friction, its
+/// tangential force `f_t` to both disks' sums: the scalar loop's additions, in its order.
+#[inline(always)]
+pub(super) fn add_pair<const FRICTIONAL: bool>(
+    acc: &mut [Accumulated],
+    p: Pair,
+    f: Vec2,
+    f_t: f64,
+) {
+    let ai = &mut acc[p.i as usize];
+    ai.force -= f;
+    if FRICTIONAL {
+        ai.ft_sum += f_t;
+    }
+    let aj = &mut acc[p.j as usize];
+    aj.force += f;
+    if FRICTIONAL {
+        aj.ft_sum += f_t;
+    }
+}
+
+/// One batch of [`LANES`] pairs with its slices of the contact state.
+pub(super) struct Batch<'b> {
+    /// The pairs.
+    pub pairs: &'b [Pair],
+    /// Their tangential displacements (read and written; `None` without friction).
+    pub ut: Option<&'b mut [f64]>,
+    /// Their normal forces (written).
+    pub fnorm: &'b mut [f64],
+    /// Their tangential forces (written).
+    pub ftan: &'b mut [f64],
+}
+
+/// The pass of [`super::contact_forces_accumulate`] in batches. `batch(b, acc)` evaluates the
+/// [`LANES`] pairs of `b`, writes their contact state, adds their forces to `acc` in pair
+/// order and returns their overlap ratios. Zeroes `acc` first, and returns the worst overlap
+/// (first pair of the largest ratio). The pairs beyond the last full batch go through the
+/// scalar kernel.
+#[inline(always)]
+fn pass<const FRICTIONAL: bool, const DAMPED: bool>(
+    kernel: &Kernel<'_>,
+    s: PairState<'_>,
+    acc: &mut [Accumulated],
+    mut batch: impl FnMut(Batch<'_>, &mut [Accumulated]) -> [f64; LANES],
+) -> WorstOverlap {
+    acc.fill(Accumulated::default());
+    let PairState {
+        pairs,
+        mut ut,
+        fnorm,
+        ftan,
+    } = s;
+    let mut worst = WorstOverlap::default();
+    let full = pairs.len() / LANES * LANES;
+    for k in (0..full).step_by(LANES) {
+        let b = Batch {
+            pairs: &pairs[k..k + LANES],
+            ut: ut.as_deref_mut().map(|u| &mut u[k..k + LANES]),
+            fnorm: &mut fnorm[k..k + LANES],
+            ftan: &mut ftan[k..k + LANES],
+        };
+        let ratio = batch(b, acc);
+        for (l, &r) in ratio.iter().enumerate() {
+            if r > worst.ratio {
+                worst = WorstOverlap {
+                    ratio: r,
+                    pair: k + l,
+                };
+            }
+        }
+    }
+    for (k, &p) in pairs.iter().enumerate().skip(full) {
+        let out = match ut.as_deref_mut() {
+            Some(u) if FRICTIONAL => kernel.pair(p, &mut u[k]),
+            _ => kernel.pair_frictionless::<DAMPED>(p),
+        };
+        fnorm[k] = out.f_n;
+        ftan[k] = out.f_t;
+        add_pair::<FRICTIONAL>(acc, p, out.f, out.f_t);
+        if out.ratio > worst.ratio {
+            worst = WorstOverlap {
+                ratio: out.ratio,
+                pair: k,
+            };
+        }
+    }
+    worst
+}
+
+/// [`pass`] compiled for AVX2 (and the SSE/AVX levels it implies; no FMA).
+#[target_feature(enable = "avx2")]
+#[inline(never)]
+fn pass_avx2<const FRICTIONAL: bool, const DAMPED: bool>(
+    kernel: &Kernel<'_>,
+    s: PairState<'_>,
+    acc: &mut [Accumulated],
+) -> WorstOverlap {
+    pass::<FRICTIONAL, DAMPED>(kernel, s, acc, |b, acc| {
+        kernel.batch_avx2::<FRICTIONAL, DAMPED>(b, acc)
+    })
+}
+
+/// Runs [`pass`] compiled for AVX2 if the CPU has it; `None` (nothing done) if not.
+pub(super) fn dispatch_avx2<const FRICTIONAL: bool, const DAMPED: bool>(
+    kernel: &Kernel<'_>,
+    s: PairState<'_>,
+    acc: &mut [Accumulated],
+) -> Option<WorstOverlap> {
+    if !std::arch::is_x86_feature_detected!("avx2") {
+        return None;
+    }
+    // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of a
+    // `target_feature(enable = "avx2")` function.
+    Some(unsafe { pass_avx2::<FRICTIONAL, DAMPED>(kernel, s, acc) })
+}
