@@ -32,8 +32,14 @@ use crate::neighbors::NeighborList;
 use crate::params::ContactLaw;
 use crate::particles::Particles;
 
-/// Particles per parallel task (fixed, for thread-count independence).
+/// Particles per parallel task of the sums over particles (fixed, for thread-count
+/// independence: the chunks fix the summation order of e.g. the kinetic stress).
 pub const PARTICLE_CHUNK: usize = 1024;
+
+/// Particles per parallel task of the time step's per-particle passes (kick, drift, the
+/// combination of the force blocks). Their results are per particle, or exact maxima and
+/// minima, so the chunk size changes no bit; small chunks balance two threads.
+pub const KICK_CHUNK: usize = 256;
 
 /// Everything needed to continue a run bit-identically: particles, contact history, cell,
 /// contact law, step counter and time step. Owned by the caller; the engine only borrows it.
@@ -200,10 +206,10 @@ impl Engine {
         let p = &state.particles;
         self.bodies.resize(p.len(), Body::default());
         self.bodies
-            .par_chunks_mut(PARTICLE_CHUNK)
+            .par_chunks_mut(KICK_CHUNK)
             .enumerate()
             .for_each(|(chunk, bodies)| {
-                let base = chunk * PARTICLE_CHUNK;
+                let base = chunk * KICK_CHUNK;
                 for (k, b) in bodies.iter_mut().enumerate() {
                     let q = base + k;
                     *b = Body {
@@ -302,13 +308,13 @@ impl Engine {
         } = &mut state.particles;
         let n = radius.len();
         let (acc, recip) = (&self.acc, &self.reciprocals);
-        v.par_chunks_mut(PARTICLE_CHUNK)
-            .zip(omega.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(force.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(torque.par_chunks_mut(PARTICLE_CHUNK))
+        v.par_chunks_mut(KICK_CHUNK)
+            .zip(omega.par_chunks_mut(KICK_CHUNK))
+            .zip(force.par_chunks_mut(KICK_CHUNK))
+            .zip(torque.par_chunks_mut(KICK_CHUNK))
             .enumerate()
             .for_each(|(chunk, (((v, omega), force), torque))| {
-                let base = chunk * PARTICLE_CHUNK;
+                let base = chunk * KICK_CHUNK;
                 for k in 0..v.len() {
                     let p = base + k;
                     let mut sum = acc[p];
@@ -358,13 +364,13 @@ impl Engine {
             let s_build = &state.neighbors.s_build;
             let recip = &self.reciprocals;
             let r = &mut self.bodies;
-            s.par_chunks_mut(PARTICLE_CHUNK)
-                .zip(v.par_chunks_mut(PARTICLE_CHUNK))
-                .zip(omega.par_chunks_mut(PARTICLE_CHUNK))
-                .zip(r.par_chunks_mut(PARTICLE_CHUNK))
+            s.par_chunks_mut(KICK_CHUNK)
+                .zip(v.par_chunks_mut(KICK_CHUNK))
+                .zip(omega.par_chunks_mut(KICK_CHUNK))
+                .zip(r.par_chunks_mut(KICK_CHUNK))
                 .enumerate()
                 .map(|(chunk, (((s, v), omega), r))| {
-                    let base = chunk * PARTICLE_CHUNK;
+                    let base = chunk * KICK_CHUNK;
                     let mut worst = 0.0f64;
                     let mut nan_at: Option<usize> = None;
                     for k in 0..s.len() {
