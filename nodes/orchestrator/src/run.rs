@@ -267,7 +267,7 @@ pub fn ready_jobs(
         if !done(&format!("hold_p{i}")) {
             continue;
         }
-        for key in r.rose(i) {
+        for key in longest_first(r.rose(i)) {
             let id = format!("probe_{}", key.id());
             if todo(&id) {
                 out.push(CampaignJob {
@@ -289,6 +289,17 @@ pub fn ready_jobs(
         }
     }
     out
+}
+
+/// A rose's probes in the order they are handed out: the longest first, so that the pool does
+/// not end on one long probe while the other workers idle (results do not depend on the order
+/// or the worker). The duration grows with the amplitude (the ramp, and the plastic strain the
+/// hold lets develop), so: the control probe (it holds a fixed number of steps, about a large
+/// probe's duration), then the large set from its top level, then the small set from its top
+/// level; the rose order within a level.
+fn longest_first(mut keys: Vec<ProbeKey>) -> Vec<ProbeKey> {
+    keys.sort_by_key(|k| std::cmp::Reverse((k.level == 0, k.large, k.level)));
+    keys
 }
 
 /// How a campaign run ended.
