@@ -419,7 +419,8 @@ pub fn contact_forces_accumulate_with(
             return worst;
         }
     }
-    let _ = which;
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = which; // only x86-64 has a batched loop
     if frictional {
         accumulate(inp, particles, pairs, ut, fnorm, ftan, acc)
     } else if inp.law.zeta > 0.0 {

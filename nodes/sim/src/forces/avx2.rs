@@ -9,7 +9,7 @@
 use std::arch::x86_64::*;
 
 use super::LANES;
-use super::batch::Batch;
+use super::batch::PairState;
 use super::{Accumulated, Body, Kernel};
 use crate::neighbors::Pair;
 
@@ -125,7 +125,7 @@ impl Kernel<'_> {
     #[target_feature(enable = "avx2")]
     pub(super) fn batch_avx2<const FRICTIONAL: bool, const DAMPED: bool>(
         &self,
-        b: Batch<'_>,
+        b: PairState<'_>,
         acc: &mut [Accumulated],
     ) -> [f64; LANES] {
         let (inp, law) = (self.inp, self.inp.law);

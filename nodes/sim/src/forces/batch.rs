@@ -12,7 +12,8 @@ use super::{Accumulated, Kernel, LANES, WorstOverlap};
 use crate::cell::Vec2;
 use crate::neighbors::Pair;
 
-/// The per-pair slices a pass reads and writes (the contact state of the neighbour list).
+/// The per-pair slices a pass, or one batch of [`LANES`] pairs of it, reads and writes (the
+/// contact state of the neighbour list).
 pub(super) struct PairState<'s> {
     /// Candidate pairs.
     pub pairs: &'s [Pair],
@@ -45,18 +46,6 @@ pub(super) fn add_pair<const FRICTIONAL: bool>(
     }
 }
 
-/// One batch of [`LANES`] pairs with its slices of the contact state.
-pub(super) struct Batch<'b> {
-    /// The pairs.
-    pub pairs: &'b [Pair],
-    /// Their tangential displacements (read and written; `None` without friction).
-    pub ut: Option<&'b mut [f64]>,
-    /// Their normal forces (written).
-    pub fnorm: &'b mut [f64],
-    /// Their tangential forces (written).
-    pub ftan: &'b mut [f64],
-}
-
 /// The pass of [`super::contact_forces_accumulate`] in batches. `batch(b, acc)` evaluates the
 /// [`LANES`] pairs of `b`, writes their contact state, adds their forces to `acc` in pair
 /// order and returns their overlap ratios. Zeroes `acc` first, and returns the worst overlap
@@ -67,7 +56,7 @@ fn pass<const FRICTIONAL: bool, const DAMPED: bool>(
     kernel: &Kernel<'_>,
     s: PairState<'_>,
     acc: &mut [Accumulated],
-    mut batch: impl FnMut(Batch<'_>, &mut [Accumulated]) -> [f64; LANES],
+    mut batch: impl FnMut(PairState<'_>, &mut [Accumulated]) -> [f64; LANES],
 ) -> WorstOverlap {
     acc.fill(Accumulated::default());
     let PairState {
@@ -79,7 +68,7 @@ fn pass<const FRICTIONAL: bool, const DAMPED: bool>(
     let mut worst = WorstOverlap::default();
     let full = pairs.len() / LANES * LANES;
     for k in (0..full).step_by(LANES) {
-        let b = Batch {
+        let b = PairState {
             pairs: &pairs[k..k + LANES],
             ut: ut.as_deref_mut().map(|u| &mut u[k..k + LANES]),
             fnorm: &mut fnorm[k..k + LANES],
