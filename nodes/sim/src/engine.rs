@@ -19,7 +19,13 @@
 //! computed on demand from the state ([`crate::stress`], [`crate::diagnostics`]).
 //!
 //! Parallel work is split into fixed-size chunks and combined only through exact operations
-//! (element-wise writes, maxima), so results are bit-identical for any number of threads.
+//! (element-wise writes, maxima), so results are bit-identical for any number of threads. The
+//! passes run on the current rayon pool, or on a persistent [`crate::team::Team`] after
+//! [`Engine::use_team`]. [`Engine::run`] (a control period at one `L`) fuses stage 4 of each
+//! step with stage 1 of the next into one pass over the disks: two passes and two thread
+//! synchronisations per step instead of three, with the bits of single steps.
+
+use std::sync::Arc;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -31,6 +37,7 @@ use crate::forces::{Accumulated, Body, ForceInputs, WorstOverlap, contact_forces
 use crate::neighbors::NeighborList;
 use crate::params::ContactLaw;
 use crate::particles::Particles;
+use crate::team::Team;
 
 /// Particles per parallel task of the sums over particles (fixed, for thread-count
 /// independence: the chunks fix the summation order of e.g. the kinetic stress).
@@ -147,12 +154,39 @@ pub struct Engine {
     last_kinetic: Option<(u64, f64)>,
     /// Neighbour-list rebuilds done by this engine.
     pub rebuilds: u64,
+    /// The persistent thread team of the step's passes, if one was asked for
+    /// ([`Engine::use_team`]); without one the passes go to the current rayon pool.
+    team: Option<Arc<Team>>,
 }
 
 impl Engine {
     /// An engine with default blow-up limits.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Runs the step's three parallel passes (kick and drift, contact forces, force
+    /// combination and kick) on a persistent team of `threads` threads (the caller included)
+    /// instead of the current rayon pool; `threads <= 1` goes back to the pool. A team keeps
+    /// its threads spinning between the passes of a step (see [`crate::team`]), which two
+    /// threads need to gain on a few thousand disks. Results are bit-identical either way and
+    /// for any number of threads. Clones of the engine share the team; a clone that finds it
+    /// busy runs its passes alone.
+    pub fn use_team(&mut self, threads: usize) -> SimResult<()> {
+        self.team = if threads > 1 {
+            Some(Arc::new(Team::new(threads).map_err(|e| SimError::Io {
+                context: format!("starting the engine's team of {threads} threads"),
+                source: e,
+            })?))
+        } else {
+            None
+        };
+        Ok(())
+    }
+
+    /// Threads of the step's passes: the team's size, or 0 when the passes use the rayon pool.
+    pub fn team_threads(&self) -> usize {
+        self.team.as_ref().map_or(0, |t| t.size())
     }
 
     /// Makes the forces of `state` current (builds the neighbour list and evaluates the
@@ -184,7 +218,7 @@ impl Engine {
         if !state.forces_current {
             self.update_positions(state);
 
-            self.forces_and_kick(state, None).map_err(|e| match e {
+            self.contact_forces(state).map_err(|e| match e {
                 SimError::BlowUp {
                     subject,
                     value,
@@ -195,6 +229,7 @@ impl Engine {
                 )),
                 other => other,
             })?;
+            self.combine_and_kick(state, None);
             state.forces_current = true;
         }
         Ok(())
@@ -223,19 +258,16 @@ impl Engine {
             });
     }
 
-    /// Contact forces, net force and torque of every disk and, with `kick = Some((dt, M))`,
-    /// the second half kick `v' <- M (v' + dt/2 F/m)`, `omega += dt/2 T/I`.
+    /// Stage 3: the contact forces of every pair, added up per block (returns the worst
+    /// overlap ratio, an error beyond the limit). [`Engine::combine_and_kick`] then makes the
+    /// net force and torque of every disk.
     ///
     /// The pair list is cut into [`FORCE_BLOCKS`] contiguous blocks, a number fixed
     /// independently of the thread count. Each block accumulates the net forces of its pairs
     /// into its own buffer, in pair order (blocks run in parallel when threads are available);
     /// each disk then adds the blocks' buffers in block order. The arithmetic is the same for
     /// any number of threads, so results are bit-identical.
-    fn forces_and_kick(
-        &mut self,
-        state: &mut SimState,
-        kick: Option<(f64, Mat2)>,
-    ) -> SimResult<f64> {
+    fn contact_forces(&mut self, state: &mut SimState) -> SimResult<f64> {
         let SimState {
             particles,
             cell,
@@ -257,21 +289,39 @@ impl Engine {
         let block = m.div_ceil(FORCE_BLOCKS).max(1);
         self.acc.resize(FORCE_BLOCKS * n, Accumulated::default());
         let particles_ref: &Particles = particles;
-        let worst = self
+        let block_forces = |b: usize, (acc, pairs, ut, fnorm, ftan): &mut BlockParts<'_>| {
+            let mut w =
+                contact_forces_accumulate(&inputs, particles_ref, pairs, ut, fnorm, ftan, acc);
+            w.pair += b * block;
+            w
+        };
+        let blocks = self
             .acc
-            .par_chunks_mut(n.max(1))
-            .zip(neighbors.pairs.par_chunks(block))
-            .zip(neighbors.ut.par_chunks_mut(block))
-            .zip(neighbors.fnorm.par_chunks_mut(block))
-            .zip(neighbors.ftan.par_chunks_mut(block))
-            .enumerate()
-            .map(|(b, ((((acc, pairs), ut), fnorm), ftan))| {
-                let mut w =
-                    contact_forces_accumulate(&inputs, particles_ref, pairs, ut, fnorm, ftan, acc);
-                w.pair += b * block;
-                w
-            })
-            .reduce(WorstOverlap::default, crate::forces::worse);
+            .chunks_mut(n.max(1))
+            .zip(neighbors.pairs.chunks(block))
+            .zip(neighbors.ut.chunks_mut(block))
+            .zip(neighbors.fnorm.chunks_mut(block))
+            .zip(neighbors.ftan.chunks_mut(block))
+            .map(|((((acc, pairs), ut), fnorm), ftan)| (acc, pairs, ut, fnorm, ftan));
+        let worst = match &self.team {
+            Some(team) => {
+                let mut parts: Vec<(BlockParts<'_>, WorstOverlap)> =
+                    blocks.map(|p| (p, WorstOverlap::default())).collect();
+                team.for_each_part(&mut parts, |b, (p, w)| *w = block_forces(b, p));
+                parts
+                    .into_iter()
+                    .map(|(_, w)| w)
+                    .fold(WorstOverlap::default(), crate::forces::worse)
+            }
+            None => {
+                let mut parts: Vec<BlockParts<'_>> = blocks.collect();
+                parts
+                    .par_iter_mut()
+                    .enumerate()
+                    .map(|(b, p)| block_forces(b, p))
+                    .reduce(WorstOverlap::default, crate::forces::worse)
+            }
+        };
         // blocks beyond the last non-empty one (fewer pairs than blocks) hold no pairs
         let used = m.div_ceil(block).min(FORCE_BLOCKS);
         for acc in self.acc.chunks_mut(n.max(1)).skip(used) {
@@ -291,7 +341,6 @@ impl Engine {
                 cause: "time step too large for the stiffness (lower `time_step.c`), a servo driving the cell too fast (raise `servo.relax_periods`, lower its rate cap), or kappa too small for the pressure",
             });
         }
-        self.combine_and_kick(state, kick);
         Ok(worst.ratio)
     }
 
@@ -306,106 +355,130 @@ impl Engine {
             torque,
             ..
         } = &mut state.particles;
-        let n = radius.len();
-        let (acc, recip) = (&self.acc, &self.reciprocals);
-        v.par_chunks_mut(KICK_CHUNK)
-            .zip(omega.par_chunks_mut(KICK_CHUNK))
-            .zip(force.par_chunks_mut(KICK_CHUNK))
-            .zip(torque.par_chunks_mut(KICK_CHUNK))
-            .enumerate()
-            .for_each(|(chunk, (((v, omega), force), torque))| {
-                let base = chunk * KICK_CHUNK;
-                for k in 0..v.len() {
-                    let p = base + k;
-                    let mut sum = acc[p];
-                    for b in 1..FORCE_BLOCKS {
-                        let a = acc[b * n + p];
-                        sum.force += a.force;
-                        sum.ft_sum += a.ft_sum;
-                    }
-                    let t = -radius[p] * sum.ft_sum;
-                    force[k] = sum.force;
-                    torque[k] = t;
-                    if let Some((dt, m)) = kick {
-                        let [inv_m, inv_i] = recip[p];
-                        v[k] = m * (v[k] + sum.force * (0.5 * dt * inv_m));
-                        omega[k] += 0.5 * dt * t * inv_i;
-                    }
-                }
-            });
+        let combine = CombineInputs {
+            acc: &self.acc,
+            recip: &self.reciprocals,
+            radius,
+            n: radius.len(),
+            kick,
+        };
+        let range = |base: usize, (v, omega, force, torque): &mut CombineParts<'_>| {
+            for k in 0..v.len() {
+                combine.combine_and_kick(
+                    base + k,
+                    &mut v[k],
+                    &mut omega[k],
+                    &mut force[k],
+                    &mut torque[k],
+                );
+            }
+        };
+        match &self.team {
+            Some(team) => {
+                let mut parts: Vec<CombineParts<'_>> = v
+                    .chunks_mut(KICK_CHUNK)
+                    .zip(omega.chunks_mut(KICK_CHUNK))
+                    .zip(force.chunks_mut(KICK_CHUNK))
+                    .zip(torque.chunks_mut(KICK_CHUNK))
+                    .map(|(((v, omega), force), torque)| (v, omega, force, torque))
+                    .collect();
+                team.for_each_part(&mut parts, |k, p| range(k * KICK_CHUNK, p));
+            }
+            None => v
+                .par_chunks_mut(KICK_CHUNK)
+                .zip(omega.par_chunks_mut(KICK_CHUNK))
+                .zip(force.par_chunks_mut(KICK_CHUNK))
+                .zip(torque.par_chunks_mut(KICK_CHUNK))
+                .enumerate()
+                .for_each(|(chunk, (((v, omega), force), torque))| {
+                    range(chunk * KICK_CHUNK, &mut (v, omega, force, torque))
+                }),
+        }
     }
 
     /// Advances `state` by one step under the velocity gradient `l` (1/time, compression
     /// negative on the diagonal: `L = -eps_dot`).
     pub fn step(&mut self, state: &mut SimState, l: &Mat2) -> SimResult<StepReport> {
         self.ensure_ready(state)?;
-        let dt = state.dt;
         // 1. integration, first half: kick, cell, drift
-        let h0 = state.cell.h;
-        state.cell.advance(l, dt);
-        let h1 = state.cell.h;
-        let h_mid_inv = ((h0 + h1) * 0.5).try_inverse().ok_or_else(|| {
-            SimError::InvalidPacking(format!(
-                "cell matrix became singular at step {}",
-                state.step
-            ))
-        })?;
-        let l = *l;
-        let r_max = self.r_max;
-        let (max_disp2, nan_at) = {
-            let Particles {
-                s,
-                v,
-                omega,
-                force,
-                torque,
-                ..
-            } = &mut state.particles;
-            let s_build = &state.neighbors.s_build;
-            let recip = &self.reciprocals;
-            let r = &mut self.bodies;
-            s.par_chunks_mut(KICK_CHUNK)
-                .zip(v.par_chunks_mut(KICK_CHUNK))
-                .zip(omega.par_chunks_mut(KICK_CHUNK))
-                .zip(r.par_chunks_mut(KICK_CHUNK))
-                .enumerate()
-                .map(|(chunk, (((s, v), omega), r))| {
-                    let base = chunk * KICK_CHUNK;
-                    let mut worst = 0.0f64;
-                    let mut nan_at: Option<usize> = None;
-                    for k in 0..s.len() {
-                        let p = base + k;
-                        let [inv_m, inv_i] = recip[p];
-                        let vk = v[k] + (force[p] * inv_m - l * v[k]) * (0.5 * dt);
-                        v[k] = vk;
-                        omega[k] += 0.5 * dt * torque[p] * inv_i;
-                        s[k] += h_mid_inv * vk * dt;
-                        let body = &mut r[k];
-                        body.r = h1 * s[k];
-                        body.v = vk;
-                        body.omega = omega[k];
-                        let d2 = (h1 * (s[k] - s_build[p])).norm_squared();
-                        if d2.is_nan() || !omega[k].is_finite() {
-                            nan_at.get_or_insert(p);
-                        } else if d2 > worst {
-                            worst = d2;
-                        }
-                    }
-                    (worst, nan_at)
-                })
-                .reduce(
-                    || (0.0, None),
-                    |a, b| {
-                        (
-                            a.0.max(b.0),
-                            match (a.1, b.1) {
-                                (Some(x), Some(y)) => Some(x.min(y)),
-                                (x, y) => x.or(y),
-                            },
-                        )
-                    },
-                )
+        let cell = advance_cell(state, l)?;
+        let drift = self.first_half(state, l, cell);
+        self.finish_step(state, l, drift)
+    }
+
+    /// Runs `steps` steps at a constant velocity gradient: the same bits as `steps` calls of
+    /// [`Engine::step`], in fewer passes over the disks. Between two steps, the force
+    /// combination and second half kick of one and the first half kick and drift of the next
+    /// are one pass (one synchronisation of the threads instead of two), except before a
+    /// kinetic-energy check, which needs the velocities of a whole step.
+    pub fn run(&mut self, state: &mut SimState, l: &Mat2, steps: u64) -> SimResult<()> {
+        if steps == 0 {
+            return Ok(());
+        }
+        self.ensure_ready(state)?;
+        let cell = advance_cell(state, l)?;
+        let mut drift = self.first_half(state, l, cell);
+        for k in 0..steps {
+            let last = k + 1 == steps;
+            let check_due = self.limits.check_every > 0
+                && (state.step + 1).is_multiple_of(self.limits.check_every);
+            if last || check_due {
+                self.finish_step(state, l, drift)?;
+                if !last {
+                    let cell = advance_cell(state, l)?;
+                    drift = self.first_half(state, l, cell);
+                }
+                continue;
+            }
+            self.neighbour_search(state, drift)?;
+            self.contact_forces(state)?;
+            state.step += 1;
+            state.time += state.dt;
+            let kick = (state.dt, second_kick_matrix(l, state.dt));
+            let cell = match advance_cell(state, l) {
+                Ok(c) => c,
+                Err(e) => {
+                    // the previous step ends as in `step` before the error is reported
+                    self.combine_and_kick(state, Some(kick));
+                    return Err(e);
+                }
+            };
+            drift = self.combine_kick_and_drift(state, l, kick, cell);
+        }
+        Ok(())
+    }
+
+    /// Stages 2-5 of a step whose first half (`drift`) is done.
+    fn finish_step(
+        &mut self,
+        state: &mut SimState,
+        l: &Mat2,
+        drift: (f64, Option<usize>),
+    ) -> SimResult<StepReport> {
+        let mut report = StepReport {
+            rebuilt: self.neighbour_search(state, drift)?,
+            ..StepReport::default()
         };
+        // 3. contact detection and forces, 4. integration, second half
+        report.worst_overlap = self.contact_forces(state)?;
+        self.combine_and_kick(state, Some((state.dt, second_kick_matrix(l, state.dt))));
+        state.step += 1;
+        state.time += state.dt;
+        // 5. kinetic-energy jump check
+        if self.limits.check_every > 0 && state.step.is_multiple_of(self.limits.check_every) {
+            self.check_kinetic_jump(state)?;
+        }
+        Ok(report)
+    }
+
+    /// Stage 2 after the first half's `(largest squared displacement, first non-finite disk)`:
+    /// reports a non-finite disk, and rebuilds the neighbour list if the skin test asks for it
+    /// (returns whether it did).
+    fn neighbour_search(
+        &mut self,
+        state: &mut SimState,
+        (max_disp2, nan_at): (f64, Option<usize>),
+    ) -> SimResult<bool> {
         if let Some(p) = nan_at {
             return Err(SimError::BlowUp {
                 step: state.step,
@@ -416,35 +489,179 @@ impl Engine {
                 cause: "numerical instability: time step above the stability limit (lower `time_step.c`) or a diverging servo (raise `servo.relax_periods`)",
             });
         }
-        // 2. neighbour search
-        let mut report = StepReport::default();
-        if state.neighbors.needs_rebuild(&state.cell, max_disp2, r_max) {
+        if state
+            .neighbors
+            .needs_rebuild(&state.cell, max_disp2, self.r_max)
+        {
             state.neighbors.rebuild(&mut state.particles, &state.cell)?;
             self.update_positions(state);
             self.rebuilds += 1;
-            report.rebuilt = true;
+            return Ok(true);
         }
-        // 3. contact detection and forces
-        // 4. integration, second half (fused with the force stage)
-        let m = (Mat2::identity() + l * (0.5 * dt))
-            .try_inverse()
-            .unwrap_or_else(Mat2::identity);
-        report.worst_overlap = self.forces_and_kick(state, Some((dt, m)))?;
-        state.step += 1;
-        state.time += dt;
-        // 5. kinetic-energy jump check
-        if self.limits.check_every > 0 && state.step.is_multiple_of(self.limits.check_every) {
-            self.check_kinetic_jump(state)?;
-        }
-        Ok(report)
+        Ok(false)
     }
 
-    /// Runs `steps` steps at a constant velocity gradient.
-    pub fn run(&mut self, state: &mut SimState, l: &Mat2, steps: u64) -> SimResult<()> {
-        for _ in 0..steps {
-            self.step(state, l)?;
+    /// Stage 1 on the disks (the cell already advanced to `cell`): first half kick, drift and
+    /// body refresh. Returns the largest squared displacement since the list was built and the
+    /// first disk that became non-finite.
+    fn first_half(
+        &mut self,
+        state: &mut SimState,
+        l: &Mat2,
+        cell: CellStep,
+    ) -> (f64, Option<usize>) {
+        let Particles {
+            s,
+            v,
+            omega,
+            force,
+            torque,
+            ..
+        } = &mut state.particles;
+        let shared = DriftInputs {
+            recip: &self.reciprocals,
+            s_build: &state.neighbors.s_build,
+            l: *l,
+            h1: cell.h1,
+            h_mid_inv: cell.h_mid_inv,
+            dt: state.dt,
+        };
+        let (force, torque): (&[Vec2], &[f64]) = (force, torque);
+        let bodies = &mut self.bodies;
+        let drift = |base: usize, (s, v, omega, r): &mut DriftParts<'_>| {
+            let mut out = (0.0, None);
+            for k in 0..s.len() {
+                let p = base + k;
+                let d2 = shared.kick_and_drift(
+                    p,
+                    force[p],
+                    torque[p],
+                    &mut s[k],
+                    &mut v[k],
+                    &mut omega[k],
+                    &mut r[k],
+                );
+                note_drift(&mut out, p, d2, omega[k]);
+            }
+            out
+        };
+        match &self.team {
+            Some(team) => {
+                let mut parts: Vec<(DriftParts<'_>, (f64, Option<usize>))> = s
+                    .chunks_mut(KICK_CHUNK)
+                    .zip(v.chunks_mut(KICK_CHUNK))
+                    .zip(omega.chunks_mut(KICK_CHUNK))
+                    .zip(bodies.chunks_mut(KICK_CHUNK))
+                    .map(|(((s, v), omega), r)| ((s, v, omega, r), (0.0, None)))
+                    .collect();
+                team.for_each_part(&mut parts, |k, (p, out)| *out = drift(k * KICK_CHUNK, p));
+                parts
+                    .into_iter()
+                    .map(|(_, out)| out)
+                    .fold((0.0, None), worst_drift)
+            }
+            None => s
+                .par_chunks_mut(KICK_CHUNK)
+                .zip(v.par_chunks_mut(KICK_CHUNK))
+                .zip(omega.par_chunks_mut(KICK_CHUNK))
+                .zip(bodies.par_chunks_mut(KICK_CHUNK))
+                .enumerate()
+                .map(|(chunk, (((s, v), omega), r))| {
+                    drift(chunk * KICK_CHUNK, &mut (s, v, omega, r))
+                })
+                .reduce(|| (0.0, None), worst_drift),
         }
-        Ok(())
+    }
+
+    /// Stage 4 of one step and stage 1 of the next (the cell already advanced to `cell`) in
+    /// one pass: per disk, exactly the operations of [`Engine::combine_and_kick`] followed by
+    /// those of [`Engine::first_half`].
+    fn combine_kick_and_drift(
+        &mut self,
+        state: &mut SimState,
+        l: &Mat2,
+        kick: (f64, Mat2),
+        cell: CellStep,
+    ) -> (f64, Option<usize>) {
+        let Particles {
+            s,
+            radius,
+            v,
+            omega,
+            force,
+            torque,
+            ..
+        } = &mut state.particles;
+        let combine = CombineInputs {
+            acc: &self.acc,
+            recip: &self.reciprocals,
+            radius,
+            n: radius.len(),
+            kick: Some(kick),
+        };
+        let shared = DriftInputs {
+            recip: &self.reciprocals,
+            s_build: &state.neighbors.s_build,
+            l: *l,
+            h1: cell.h1,
+            h_mid_inv: cell.h_mid_inv,
+            dt: state.dt,
+        };
+        let bodies = &mut self.bodies;
+        let fused = |base: usize, (s, v, omega, force, torque, r): &mut FusedParts<'_>| {
+            let mut out = (0.0, None);
+            for k in 0..s.len() {
+                let p = base + k;
+                combine.combine_and_kick(
+                    p,
+                    &mut v[k],
+                    &mut omega[k],
+                    &mut force[k],
+                    &mut torque[k],
+                );
+                let d2 = shared.kick_and_drift(
+                    p,
+                    force[k],
+                    torque[k],
+                    &mut s[k],
+                    &mut v[k],
+                    &mut omega[k],
+                    &mut r[k],
+                );
+                note_drift(&mut out, p, d2, omega[k]);
+            }
+            out
+        };
+        match &self.team {
+            Some(team) => {
+                let mut parts: Vec<(FusedParts<'_>, (f64, Option<usize>))> = s
+                    .chunks_mut(KICK_CHUNK)
+                    .zip(v.chunks_mut(KICK_CHUNK))
+                    .zip(omega.chunks_mut(KICK_CHUNK))
+                    .zip(force.chunks_mut(KICK_CHUNK))
+                    .zip(torque.chunks_mut(KICK_CHUNK))
+                    .zip(bodies.chunks_mut(KICK_CHUNK))
+                    .map(|(((((s, v), omega), f), t), r)| ((s, v, omega, f, t, r), (0.0, None)))
+                    .collect();
+                team.for_each_part(&mut parts, |k, (p, out)| *out = fused(k * KICK_CHUNK, p));
+                parts
+                    .into_iter()
+                    .map(|(_, out)| out)
+                    .fold((0.0, None), worst_drift)
+            }
+            None => s
+                .par_chunks_mut(KICK_CHUNK)
+                .zip(v.par_chunks_mut(KICK_CHUNK))
+                .zip(omega.par_chunks_mut(KICK_CHUNK))
+                .zip(force.par_chunks_mut(KICK_CHUNK))
+                .zip(torque.par_chunks_mut(KICK_CHUNK))
+                .zip(bodies.par_chunks_mut(KICK_CHUNK))
+                .enumerate()
+                .map(|(chunk, (((((s, v), omega), f), t), r))| {
+                    fused(chunk * KICK_CHUNK, &mut (s, v, omega, f, t, r))
+                })
+                .reduce(|| (0.0, None), worst_drift),
+        }
     }
 
     fn check_kinetic_jump(&mut self, state: &SimState) -> SimResult<()> {
@@ -470,6 +687,165 @@ impl Engine {
         }
         self.last_kinetic = Some((state.step, ke.max(el)));
         Ok(())
+    }
+}
+
+/// The pair-list block of one force buffer: buffer, pairs, tangential displacements, normal
+/// and tangential forces.
+type BlockParts<'a> = (
+    &'a mut [Accumulated],
+    &'a [crate::neighbors::Pair],
+    &'a mut [f64],
+    &'a mut [f64],
+    &'a mut [f64],
+);
+
+/// A range of disks in the first half of the step: reduced positions, velocities, spins and
+/// the bodies the pair loop reads.
+type DriftParts<'a> = (
+    &'a mut [Vec2],
+    &'a mut [Vec2],
+    &'a mut [f64],
+    &'a mut [Body],
+);
+
+/// A range of disks in the force combination: velocities, spins, net forces and torques.
+type CombineParts<'a> = (&'a mut [Vec2], &'a mut [f64], &'a mut [Vec2], &'a mut [f64]);
+
+/// A range of disks in the fused pass: positions, velocities, spins, net forces, torques,
+/// bodies.
+type FusedParts<'a> = (
+    &'a mut [Vec2],
+    &'a mut [Vec2],
+    &'a mut [f64],
+    &'a mut [Vec2],
+    &'a mut [f64],
+    &'a mut [Body],
+);
+
+/// The cell of a step after its advance: `H(t + dt)` and the inverse of the mid-step `H`.
+#[derive(Clone, Copy)]
+struct CellStep {
+    h1: Mat2,
+    h_mid_inv: Mat2,
+}
+
+/// Advances the cell by one step under `l` (stage 1, cell part).
+fn advance_cell(state: &mut SimState, l: &Mat2) -> SimResult<CellStep> {
+    let h0 = state.cell.h;
+    state.cell.advance(l, state.dt);
+    let h1 = state.cell.h;
+    let h_mid_inv = ((h0 + h1) * 0.5).try_inverse().ok_or_else(|| {
+        SimError::InvalidPacking(format!(
+            "cell matrix became singular at step {}",
+            state.step
+        ))
+    })?;
+    Ok(CellStep { h1, h_mid_inv })
+}
+
+/// `M = (I + dt/2 L)^-1` of the second half kick (identity if singular).
+fn second_kick_matrix(l: &Mat2, dt: f64) -> Mat2 {
+    (Mat2::identity() + l * (0.5 * dt))
+        .try_inverse()
+        .unwrap_or_else(Mat2::identity)
+}
+
+/// What every disk of the first half of the step reads besides its own state.
+struct DriftInputs<'a> {
+    recip: &'a [[f64; 2]],
+    s_build: &'a [Vec2],
+    l: Mat2,
+    h1: Mat2,
+    h_mid_inv: Mat2,
+    dt: f64,
+}
+
+impl DriftInputs<'_> {
+    /// First half kick, drift and body refresh of disk `p` (net force `f`, torque `t`).
+    /// Returns its squared displacement since the neighbour list was built.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn kick_and_drift(
+        &self,
+        p: usize,
+        f: Vec2,
+        t: f64,
+        s: &mut Vec2,
+        v: &mut Vec2,
+        omega: &mut f64,
+        body: &mut Body,
+    ) -> f64 {
+        let [inv_m, inv_i] = self.recip[p];
+        let vk = *v + (f * inv_m - self.l * *v) * (0.5 * self.dt);
+        *v = vk;
+        *omega += 0.5 * self.dt * t * inv_i;
+        *s += self.h_mid_inv * vk * self.dt;
+        body.r = self.h1 * *s;
+        body.v = vk;
+        body.omega = *omega;
+        (self.h1 * (*s - self.s_build[p])).norm_squared()
+    }
+}
+
+/// Folds disk `p`'s squared displacement `d2` and spin into a range's
+/// `(largest squared displacement, first non-finite disk)`.
+#[inline(always)]
+fn note_drift(out: &mut (f64, Option<usize>), p: usize, d2: f64, omega: f64) {
+    if d2.is_nan() || !omega.is_finite() {
+        out.1.get_or_insert(p);
+    } else if d2 > out.0 {
+        out.0 = d2;
+    }
+}
+
+/// Combines two ranges' `(largest squared displacement, first non-finite disk)` exactly.
+fn worst_drift(a: (f64, Option<usize>), b: (f64, Option<usize>)) -> (f64, Option<usize>) {
+    (
+        a.0.max(b.0),
+        match (a.1, b.1) {
+            (Some(x), Some(y)) => Some(x.min(y)),
+            (x, y) => x.or(y),
+        },
+    )
+}
+
+/// What every disk of the force combination reads besides its own state.
+struct CombineInputs<'a> {
+    acc: &'a [Accumulated],
+    recip: &'a [[f64; 2]],
+    radius: &'a [f64],
+    n: usize,
+    kick: Option<(f64, Mat2)>,
+}
+
+impl CombineInputs<'_> {
+    /// Net force and torque of disk `p` from the blocks' buffers (added in block order) and,
+    /// with a kick `(dt, M)`, its second half kick `v' <- M (v' + dt/2 F/m)`,
+    /// `omega += dt/2 T/I`.
+    #[inline(always)]
+    fn combine_and_kick(
+        &self,
+        p: usize,
+        v: &mut Vec2,
+        omega: &mut f64,
+        force: &mut Vec2,
+        torque: &mut f64,
+    ) {
+        let mut sum = self.acc[p];
+        for b in 1..FORCE_BLOCKS {
+            let a = self.acc[b * self.n + p];
+            sum.force += a.force;
+            sum.ft_sum += a.ft_sum;
+        }
+        let t = -self.radius[p] * sum.ft_sum;
+        *force = sum.force;
+        *torque = t;
+        if let Some((dt, m)) = self.kick {
+            let [inv_m, inv_i] = self.recip[p];
+            *v = m * (*v + sum.force * (0.5 * dt * inv_m));
+            *omega += 0.5 * dt * t * inv_i;
+        }
     }
 }
 

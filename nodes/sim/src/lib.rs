@@ -29,6 +29,7 @@ pub mod scene;
 pub mod stability;
 pub mod stability_probe;
 pub mod stress;
+pub mod team;
 pub mod tiling;
 
 pub use cell::{Cell, Mat2, Vec2};

@@ -382,9 +382,7 @@ impl Lab {
         self.oscillation_state.commanded(rate, obs.period);
         self.commands += 1;
         let l = mat_from_rows(velocity_gradient(rate));
-        for _ in 0..self.control_period {
-            self.engine.step(&mut self.sim, &l)?;
-        }
+        self.engine.run(&mut self.sim, &l, self.control_period)?;
         Ok(obs.stress)
     }
 

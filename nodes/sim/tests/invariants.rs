@@ -1,5 +1,5 @@
 //! Invariants on a dense, deforming packing with sliding contacts and several neighbour-list
-//! rebuilds: 1 thread and 2 threads give bit-identical states; checkpoint -> restore ->
+//! rebuilds: 1 thread, 2 threads and a thread team of 2 or 3 give bit-identical states; checkpoint -> restore ->
 //! continue gives the same state as an uninterrupted run; Love-Weber equals the boundary stress
 //! in equilibrium.
 
@@ -75,6 +75,30 @@ fn one_and_two_threads_give_bit_identical_states() {
 }
 
 #[test]
+fn a_thread_team_gives_the_same_bits_as_the_pool() {
+    let pooled = with_threads(1, || {
+        let mut lab = deforming_lab();
+        run(&mut lab, 300);
+        lab
+    });
+    for threads in [2, 3] {
+        let teamed = {
+            let mut lab = deforming_lab();
+            lab.engine_mut().use_team(threads).unwrap();
+            assert_eq!(lab.engine_mut().team_threads(), threads);
+            run(&mut lab, 300);
+            lab
+        };
+        assert!(teamed.sim.neighbors.builds >= 3);
+        assert_eq!(
+            checkpoint::digest(&pooled),
+            checkpoint::digest(&teamed),
+            "team of {threads}"
+        );
+    }
+}
+
+#[test]
 fn restart_from_checkpoint_continues_bit_identically() {
     let mut straight = deforming_lab();
     run(&mut straight, 300);
@@ -137,4 +161,40 @@ fn love_weber_equals_boundary_stress_in_equilibrium() {
         (lw - b).abs().max() > 1e-3,
         "the boundary estimate must differ out of equilibrium"
     );
+}
+
+#[test]
+fn a_fused_run_gives_the_bits_of_single_steps() {
+    // fast shear and compression so that the list is rebuilt inside the runs; kinetic checks
+    // every 7 steps fall inside the runs of 20
+    let l = dem_sim::Mat2::new(-2e-3, 1e-3, 0.0, 2e-3) / deforming_lab().scale.time_unit();
+    let engine = || {
+        let mut e = dem_sim::Engine::new();
+        e.limits.check_every = 7;
+        e
+    };
+    let mut stepped = deforming_lab().sim;
+    let mut e = engine();
+    for _ in 0..600 {
+        e.step(&mut stepped, &l).unwrap();
+    }
+    for team in [1, 2] {
+        let mut fused = deforming_lab().sim;
+        let mut e = engine();
+        e.use_team(team).unwrap();
+        for k in [1, 20, 19, 2, 7, 14, 137, 400] {
+            e.run(&mut fused, &l, k).unwrap();
+        }
+        assert!(
+            fused.neighbors.builds >= 3,
+            "only {} builds",
+            fused.neighbors.builds
+        );
+        assert_eq!(fused.step, stepped.step);
+        assert_eq!(
+            checkpoint::digest(&fused),
+            checkpoint::digest(&stepped),
+            "team of {team}"
+        );
+    }
 }

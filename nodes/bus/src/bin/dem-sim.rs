@@ -79,6 +79,11 @@ struct Args {
     /// Serve jobs on /dem/<run>/jobs instead of running one stage.
     #[arg(long)]
     serve: bool,
+    /// How the engine's step uses the pool's threads (RAYON_NUM_THREADS) when there are
+    /// several: `team` (a persistent team kept spinning between the step's passes) or `rayon`
+    /// (the pool itself). Same bits either way.
+    #[arg(long, default_value = "team", value_parser = ["team", "rayon"])]
+    parallel: String,
     /// Stop when the process that started this one exits (supervisors that may be killed).
     #[arg(long)]
     exit_with_parent: bool,
@@ -135,6 +140,8 @@ struct Stage {
     progress_pub: Publisher<Svc, dem_msgs::JobProgress, ()>,
     /// The job being served, if any: its stage reports progress.
     current_job: Option<u64>,
+    /// `--parallel`: how the engine of a loaded lab uses the pool's threads.
+    parallel: String,
 }
 
 /// How a run of periods ended.
@@ -348,6 +355,19 @@ fn main() -> Result<()> {
     pool.install(move || node(args))
 }
 
+/// Gives `lab`'s engine a thread team of the pool's size with `--parallel team` and more than
+/// one thread.
+fn use_threads(lab: &mut Lab, parallel: &str) -> Result<()> {
+    let threads = if parallel == "team" {
+        rayon::current_num_threads()
+    } else {
+        1
+    };
+    lab.engine_mut()
+        .use_team(threads)
+        .context("--parallel team")
+}
+
 /// The node, on a thread of the engine's pool.
 fn node(args: Args) -> Result<()> {
     if !args.serve && (args.checkpoint.is_none() || args.periods.is_none()) {
@@ -357,6 +377,9 @@ fn node(args: Args) -> Result<()> {
         Some(p) => Some(checkpoint::load(p, LAB_CHECKPOINT)?),
         None => None,
     };
+    if let Some(l) = lab.as_mut() {
+        use_threads(l, &args.parallel)?;
+    }
     if let (Some(t), Some(l)) = (&args.targets, lab.as_mut()) {
         l.targets = dem_bus::convert::parse_targets(t).context("--targets")?;
     }
@@ -440,6 +463,7 @@ fn node(args: Args) -> Result<()> {
         snapshots_sent: 0,
         setpoints: dem_bus::setpoint::Setpoints::new(&state_node, &args.run)?,
         own_events,
+        parallel: args.parallel.clone(),
     };
     if args.snapshot_every > 0 {
         // sized for the checkpoint if there is one; the slices grow by powers of two
@@ -683,6 +707,7 @@ fn run_job(
     match job {
         Job::LoadCheckpoint { path } => {
             let mut new: Lab = checkpoint::load(&path, LAB_CHECKPOINT)?;
+            use_threads(&mut new, &stage.parallel)?;
             stage.adopt(&mut new)?;
             let detail = serde_json::json!({
                 "path": path,

@@ -2,7 +2,8 @@
 //!
 //! Loads the packing (optionally tiled `K x K` periodically), builds the paper's contact law
 //! with the given stiffnesses, warms up untimed, then times `--steps` steps in a rayon pool of
-//! `--threads` threads, at rest (`L = 0`) or under a constant axial strain rate (`--deform`).
+//! `--threads` threads (the engine's persistent team, or the pool itself with
+//! `--parallel rayon`), at rest (`L = 0`) or under a constant axial strain rate (`--deform`).
 //! Human-readable lines go to stderr; the last line of stdout is one JSON object:
 //! `{"particles", "steps", "threads", "seconds", "particle_steps_per_s", "cpu_seconds",
 //! "cpu_particle_steps_per_s", "contacts_per_particle", ..., "digest"}`. `cpu_seconds` is the
@@ -43,12 +44,21 @@ struct Args {
     /// Timed steps.
     #[arg(long, default_value_t = 2000)]
     steps: u64,
+    /// Steps per `Engine::run` call (a control period at one velocity gradient; the step's
+    /// passes are then fused across steps); 1: every step is one `Engine::step` call.
+    #[arg(long, default_value_t = 1)]
+    run_steps: u64,
     /// Untimed warm-up steps before the timed ones.
     #[arg(long, default_value_t = 100)]
     warmup: u64,
-    /// Worker threads of the rayon pool.
+    /// Threads of the step's passes (the engine's team, or the rayon pool with
+    /// `--parallel rayon`).
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// How the step's passes run on --threads threads: `team` (a persistent team kept
+    /// spinning between the passes, `Engine::use_team`) or `rayon` (the pool).
+    #[arg(long, default_value = "team", value_parser = ["team", "rayon"])]
+    parallel: String,
     /// Tile the packing K x K periodically (N -> K^2 N).
     #[arg(long, default_value_t = 1)]
     replicate: usize,
@@ -201,6 +211,9 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
     };
     let pool = pool(args.threads)?;
     let mut engine = Engine::new();
+    if args.parallel == "team" {
+        engine.use_team(args.threads)?;
+    }
     let (seconds, rebuilds, cpu) = pool.install(|| -> Result<(f64, u64, Option<f64>)> {
         engine.ensure_ready(&mut state)?;
         if args.forces_only {
@@ -219,8 +232,17 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         let cpu0 = thread_cpu_seconds();
         let rebuilds0 = engine.rebuilds;
         let start = Instant::now();
-        for _ in 0..args.steps {
-            engine.step(&mut state, &l)?;
+        if args.run_steps <= 1 {
+            for _ in 0..args.steps {
+                engine.step(&mut state, &l)?;
+            }
+        } else {
+            let mut left = args.steps;
+            while left > 0 {
+                let k = left.min(args.run_steps);
+                engine.run(&mut state, &l, k)?;
+                left -= k;
+            }
         }
         let seconds = start.elapsed().as_secs_f64();
         Ok((seconds, engine.rebuilds - rebuilds0, cpu_since(cpu0)))
@@ -250,14 +272,16 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.steps as f64 / rebuilds.max(1) as f64
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
         args.steps,
         args.threads,
+        args.parallel,
         num(seconds),
         num(rate),
         cpu.map_or("null".to_string(), num),
         cpu_rate.map_or("null".to_string(), num),
         num(contacts),
+        args.run_steps.max(1),
         args.deform,
         num(pairs),
         args.forces_only,

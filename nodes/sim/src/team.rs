@@ -1,0 +1,325 @@
+//! A persistent team of threads for the time step's parallel passes.
+//!
+//! A step has three parallel passes (kick and drift, contact forces, force combination and
+//! kick), each a few tens of microseconds long at a few thousand disks. Handed to a rayon pool,
+//! every pass wakes the idle threads, and a thread that fell asleep while waiting for the slower
+//! half of the previous pass takes longer to wake than the pass lasts: measured on 2 vCPUs, the
+//! 2-thread step was then 0.9-1.5x the 1-thread one. A [`Team`] keeps its threads spinning
+//! between passes instead, so that a pass costs one cache-line handshake.
+//!
+//! [`Team::for_each_part`] runs a closure on every part of a slice of work items and returns
+//! when all are done. Thread `t` of `T` first works through its own contiguous share of the
+//! parts, the `t`-th of `T` equal shares, so that in every pass of a step the same disks and
+//! pairs stay in the same core's cache; a thread that is done with its share then takes parts
+//! from the others' shares. A thread that the operating system has not scheduled (the machine
+//! may be shared) thus leaves its share to the others instead of holding them up, and the
+//! caller never waits for a member that has not started. Which thread runs a part never
+//! changes what the part computes, so results do not depend on the team size. A member that
+//! found no work for [`SPIN`] spins, then yields for [`YIELD`], then sleeps until the next job:
+//! an idle team costs no CPU.
+
+use std::cell::UnsafeCell;
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How long an idle member spins before it starts yielding.
+pub const SPIN: Duration = Duration::from_micros(50);
+/// How long an idle member yields before it sleeps.
+pub const YIELD: Duration = Duration::from_micros(500);
+
+/// The job of one pass, as the members see it: a closure, called with the thread's index in
+/// the team (0 for the caller), that claims and runs parts until none is left.
+type Job = *const (dyn Fn(usize) + Sync);
+
+/// Bit of [`Shared::state`] set by the leader when the current job takes no more members.
+const CLOSED: u64 = 1 << 63;
+
+struct Shared {
+    /// Incremented by the leader for each job (and once to stop).
+    epoch: AtomicU64,
+    /// Members working on the current job, plus [`CLOSED`] once the leader has closed it. A
+    /// member joins by incrementing it and reads the job only if the job was not closed; the
+    /// leader returns only when the job is closed and no member is working on it.
+    state: AtomicU64,
+    /// The current job. Written by the leader only while the previous job is closed and has
+    /// no member working on it.
+    job: UnsafeCell<Option<Job>>,
+    stop: AtomicBool,
+    panicked: Mutex<Option<Box<dyn std::any::Any + Send>>>,
+    sleepers: AtomicUsize,
+    bed: Mutex<()>,
+    wake: Condvar,
+}
+
+// SAFETY: `job` is accessed under the protocol of `state` described on the fields; every other
+// field is thread-safe.
+unsafe impl Sync for Shared {}
+// SAFETY: the raw job pointer is only dereferenced while the leader keeps the closure alive.
+unsafe impl Send for Shared {}
+
+/// An atomic counter alone in its cache line.
+#[repr(align(128))]
+struct Padded(AtomicUsize);
+
+/// A fixed team of threads (see the module doc). The thread that calls
+/// [`Team::for_each_part`] leads the job and works on it too.
+pub struct Team {
+    shared: Arc<Shared>,
+    members: Vec<JoinHandle<()>>,
+    /// Held while a job runs: a second caller (an engine clone on another thread) runs its job
+    /// alone instead of interleaving with the first.
+    busy: Mutex<()>,
+}
+
+impl std::fmt::Debug for Team {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Team").field("size", &self.size()).finish()
+    }
+}
+
+impl Team {
+    /// A team of `size` threads (at least 1): `size - 1` new threads plus the caller.
+    pub fn new(size: usize) -> std::io::Result<Self> {
+        let shared = Arc::new(Shared {
+            epoch: AtomicU64::new(0),
+            state: AtomicU64::new(CLOSED),
+            job: UnsafeCell::new(None),
+            stop: AtomicBool::new(false),
+            panicked: Mutex::new(None),
+            sleepers: AtomicUsize::new(0),
+            bed: Mutex::new(()),
+            wake: Condvar::new(),
+        });
+        let mut members = Vec::new();
+        for index in 1..size.max(1) {
+            let shared = Arc::clone(&shared);
+            members.push(
+                std::thread::Builder::new()
+                    .name(format!("dem-team-{index}"))
+                    .spawn(move || member(&shared, index))?,
+            );
+        }
+        Ok(Team {
+            shared,
+            members,
+            busy: Mutex::new(()),
+        })
+    }
+
+    /// Number of threads, the caller included.
+    pub fn size(&self) -> usize {
+        self.members.len() + 1
+    }
+
+    /// Calls `work(k, &mut parts[k])` once for every part, on whichever thread of the team
+    /// claims it (see the module doc), and returns when all calls have returned. A panic in any
+    /// call is re-raised here.
+    pub fn for_each_part<P: Send>(&self, parts: &mut [P], work: impl Fn(usize, &mut P) + Sync) {
+        let size = self.size();
+        let cells: Vec<Mutex<&mut P>> = parts.iter_mut().map(Mutex::new).collect();
+        let share = |t: usize| t * cells.len() / size;
+        // next unclaimed part of each thread's share, a cache line each
+        let next: Vec<Padded> = (0..size)
+            .map(|t| Padded(AtomicUsize::new(share(t))))
+            .collect();
+        let claim_and_run = |me: usize| {
+            for t in (me..size).chain(0..me) {
+                let end = share(t + 1);
+                loop {
+                    let k = next[t].0.fetch_add(1, Ordering::Relaxed);
+                    if k >= end {
+                        break;
+                    }
+                    // each part is claimed by exactly one thread: never contended
+                    let mut part = cells[k].lock().unwrap_or_else(|e| e.into_inner());
+                    work(k, &mut part);
+                }
+            }
+        };
+        match self.busy.try_lock() {
+            Ok(_guard) if size > 1 && cells.len() > 1 => self.lead(&claim_and_run),
+            // one thread, one part, or the team busy with another caller's job: run it here
+            _ => claim_and_run(0),
+        }
+    }
+
+    /// Publishes `job`, works on it, closes it and waits for the members still on it.
+    fn lead(&self, job: &(dyn Fn(usize) + Sync)) {
+        let s = &*self.shared;
+        // SAFETY: only the lifetime is erased. Members call the job only after joining it
+        // (`state` not CLOSED) and leave before this function returns, which it does (even
+        // when `job` panics, see below) only once the job is closed and nobody is on it.
+        let erased: Job = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(job) };
+        // SAFETY: the previous job is closed with nobody on it (a member that tries to join a
+        // closed job leaves without reading `job`).
+        unsafe { *s.job.get() = Some(erased) };
+        // reopen: wait out members that are just leaving the closed previous job
+        while s
+            .state
+            .compare_exchange_weak(CLOSED, 0, Ordering::SeqCst, Ordering::Relaxed)
+            .is_err()
+        {
+            std::hint::spin_loop();
+        }
+        s.epoch.fetch_add(1, Ordering::SeqCst);
+        if s.sleepers.load(Ordering::SeqCst) > 0 {
+            let _bed = s.bed.lock().unwrap_or_else(|e| e.into_inner());
+            s.wake.notify_all();
+        }
+        let mine = catch_unwind(AssertUnwindSafe(|| job(0)));
+        s.state.fetch_or(CLOSED, Ordering::SeqCst);
+        let start = Instant::now();
+        while s.state.load(Ordering::SeqCst) != CLOSED {
+            if start.elapsed() < SPIN {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+        if let Err(p) = mine {
+            resume_unwind(p);
+        }
+        let theirs = s.panicked.lock().unwrap_or_else(|e| e.into_inner()).take();
+        if let Some(p) = theirs {
+            resume_unwind(p);
+        }
+    }
+}
+
+impl Drop for Team {
+    fn drop(&mut self) {
+        let s = &*self.shared;
+        s.stop.store(true, Ordering::SeqCst);
+        s.epoch.fetch_add(1, Ordering::SeqCst);
+        {
+            let _bed = s.bed.lock().unwrap_or_else(|e| e.into_inner());
+            s.wake.notify_all();
+        }
+        for m in self.members.drain(..) {
+            // a member's panic was already re-raised on the leader
+            let _ = m.join();
+        }
+    }
+}
+
+/// The loop of a member: wait for a new epoch, join the job if it is still open, work on it.
+fn member(s: &Shared, index: usize) {
+    let mut seen = 0u64;
+    loop {
+        let idle = Instant::now();
+        let mut spins = 0u32;
+        loop {
+            let now = s.epoch.load(Ordering::SeqCst);
+            if now != seen {
+                seen = now;
+                break;
+            }
+            spins = spins.wrapping_add(1);
+            if !spins.is_multiple_of(64) {
+                std::hint::spin_loop();
+                continue;
+            }
+            let waited = idle.elapsed();
+            if waited < SPIN {
+                std::hint::spin_loop();
+            } else if waited < SPIN + YIELD {
+                std::thread::yield_now();
+            } else {
+                let mut bed = s.bed.lock().unwrap_or_else(|e| e.into_inner());
+                s.sleepers.fetch_add(1, Ordering::SeqCst);
+                while s.epoch.load(Ordering::SeqCst) == seen {
+                    bed = s.wake.wait(bed).unwrap_or_else(|e| e.into_inner());
+                }
+                s.sleepers.fetch_sub(1, Ordering::SeqCst);
+            }
+        }
+        if s.stop.load(Ordering::SeqCst) {
+            return;
+        }
+        if s.state.fetch_add(1, Ordering::SeqCst) & CLOSED == 0 {
+            // SAFETY: the job is open and this member is counted in `state`, so the leader
+            // keeps the closure alive and does not replace it until this member leaves.
+            if let Some(job) = unsafe { *s.job.get() } {
+                // SAFETY: as above.
+                let job = unsafe { &*job };
+                if let Err(p) = catch_unwind(AssertUnwindSafe(|| job(index))) {
+                    *s.panicked.lock().unwrap_or_else(|e| e.into_inner()) = Some(p);
+                }
+            }
+        }
+        s.state.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_part_is_done_once_whatever_the_team_size() {
+        for size in 1..=4 {
+            let team = Team::new(size).expect("spawning the team");
+            for round in 0..200 {
+                let mut parts: Vec<(usize, u64)> = (0..7).map(|k| (k, 0)).collect();
+                team.for_each_part(&mut parts, |k, p| {
+                    assert_eq!(p.0, k);
+                    p.1 += (k * round) as u64 + 1;
+                });
+                for (k, p) in parts.iter().enumerate() {
+                    assert_eq!(p.1, (k * round) as u64 + 1, "size {size} round {round}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_team_that_slept_wakes_for_the_next_job() {
+        let team = Team::new(2).expect("spawning the team");
+        let mut parts = [0u32; 2];
+        team.for_each_part(&mut parts, |_, p| *p += 1);
+        std::thread::sleep(SPIN + YIELD + Duration::from_millis(20));
+        team.for_each_part(&mut parts, |_, p| *p += 1);
+        assert_eq!(parts, [2, 2]);
+    }
+
+    #[test]
+    fn a_panic_in_a_member_reaches_the_caller_and_the_team_stays_usable() {
+        let team = Team::new(2).expect("spawning the team");
+        let mut parts = [0u32; 2];
+        let caught = catch_unwind(AssertUnwindSafe(|| {
+            team.for_each_part(&mut parts, |k, _| {
+                if k == 1 {
+                    panic!("part 1 fails");
+                }
+            })
+        }));
+        assert!(caught.is_err());
+        team.for_each_part(&mut parts, |_, p| *p += 1);
+        assert_eq!(parts, [1, 1]);
+    }
+
+    #[test]
+    fn two_callers_sharing_a_team_both_finish() {
+        let team = Arc::new(Team::new(2).expect("spawning the team"));
+        let handles: Vec<_> = (0..2)
+            .map(|_| {
+                let team = Arc::clone(&team);
+                std::thread::spawn(move || {
+                    let mut total = 0u64;
+                    for _ in 0..500 {
+                        let mut parts = [1u64, 2, 3];
+                        team.for_each_part(&mut parts, |_, p| *p *= 2);
+                        total += parts.iter().sum::<u64>();
+                    }
+                    total
+                })
+            })
+            .collect();
+        for h in handles {
+            assert_eq!(h.join().expect("caller"), 500 * 12);
+        }
+    }
+}
