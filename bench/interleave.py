@@ -15,7 +15,8 @@ processes used during the run (busy time from /proc/stat minus the run's own CPU
 retry, at most 4 times, if that is above --max-other cores (0.10). At the end, per label:
 median, min and max of the metric (--metric, default `particle_steps_per_s`; dem-bench also
 reports `cpu_particle_steps_per_s`, which leaves out the time its thread waited for a core),
-and of its ratio to the first label's within each round.
+and of its ratio to the first label's within each round. Lines without the metric (such as
+`dem-bench --calibrate-parallel`'s) are recorded but left out of the summary.
 """
 
 import argparse
@@ -100,6 +101,9 @@ def main():
             if out:
                 out.write(line + "\n")
                 out.flush()
+            if a.metric not in rec:
+                # e.g. the --calibrate-parallel line (its `speedup` is printed as it is)
+                continue
             rate = rec[a.metric]
             rates[label].append(rate)
             first = rate if first is None else first
@@ -108,6 +112,8 @@ def main():
     print(f"{'label':40} {'median':>9} {'min':>9} {'max':>9}  ratio to {configs[0][0]}: median (min-max)")
     for label, _ in configs:
         x, q = rates[label], ratios[label]
+        if not x:
+            continue
         print(
             f"{label:40} {statistics.median(x):9.4g} {min(x):9.4g} {max(x):9.4g}  "
             f"{statistics.median(q):.3f} ({min(q):.3f}-{max(q):.3f})"

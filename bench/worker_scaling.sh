@@ -7,6 +7,7 @@
 #
 #   bench/worker_scaling.sh CAMPAIGN.toml RUN_DIR [ROUNDS]
 #
+# MODES (environment, default "separate composed") picks the servo modes measured.
 # RUN_DIR: a finished run of CAMPAIGN (e.g. `dem-orchestrator launch_scripts/bench_probes_5600.toml
 # --output /work/runs/bench5600`). Prints one line per session: mode, workers, wall s, user s,
 # sys s; the sessions of a round are taken in turn so that machine noise hits them alike.
@@ -22,7 +23,7 @@ sed 's/^\[run\]$/[run]\ncompose_servo = true/' "$CAMPAIGN" > "$TMP/composed.toml
 grep -q '^compose_servo = true' "$TMP/composed.toml" || { echo "no [run] section in $CAMPAIGN" >&2; exit 2; }
 cp "$CAMPAIGN" "$TMP/separate.toml"
 for r in $(seq 1 "$ROUNDS"); do
-    for mode in separate composed; do
+    for mode in ${MODES:-separate composed}; do
         for w in 1 2; do
             out=$TMP/run_${mode}_$w
             rm -rf "$out"; cp -r "$BASE" "$out"
