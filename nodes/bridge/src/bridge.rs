@@ -196,6 +196,7 @@ impl<T: Bridged> ToRos<T> {
         let full = topic.ros_name(&shared.run);
         let sub = ports::pubsub::<T>(&shared.iox, &shared.run, &topic.name)?
             .subscriber_builder()
+            .buffer_size(ports::BUFFER)
             .create()
             .with_context(|| format!("subscribing to {full}"))?;
         let t = ros_topic(node, &shared.run, topic)?;

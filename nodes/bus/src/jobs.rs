@@ -24,6 +24,14 @@ use serde::{Deserialize, Serialize};
 
 /// Name of the job service topic: `/dem/<run>/jobs`.
 pub const JOBS: &str = "jobs";
+/// The event service `/dem/<run>/jobs/answered` ([`answered`]): a job server notifies it
+/// after each answer it sends, so that a client blocks on a listener instead of polling for
+/// the response. A wake-up only says "look": the response itself comes on [`JOBS`], and a
+/// client still looks at least every [`ANSWER_CHECK`] (a server that does not notify).
+pub const JOBS_ANSWERED: &str = "jobs/answered";
+/// Longest wait of a job client on [`JOBS_ANSWERED`] before it looks for the response
+/// anyway (and checks its stop flag and its server's process).
+pub const ANSWER_CHECK: std::time::Duration = std::time::Duration::from_millis(100);
 
 /// Mode of one target component in a `run_stage` job.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -399,6 +407,15 @@ pub fn service(node: &iceoryx2::prelude::Node<crate::ports::Svc>, run: &str) -> 
         .request_response::<JobRequest, JobResult>()
         .open_or_create()
         .with_context(|| format!("opening job service {name}"))
+}
+
+/// Opens (or creates) the event service [`JOBS_ANSWERED`] of `run` (both ends call this: the
+/// server makes a notifier, the client a listener).
+pub fn answered(
+    node: &iceoryx2::prelude::Node<crate::ports::Svc>,
+    run: &str,
+) -> Result<crate::ports::EventFactory> {
+    crate::ports::event(node, run, JOBS_ANSWERED)
 }
 
 /// Whether a path of a job is read or written by the job.

@@ -148,7 +148,10 @@ impl SimEnd {
             .create()?;
         Ok(SimEnd {
             input_pub: input_service.publisher_builder().create()?,
-            cmd_sub: cmd_service.subscriber_builder().create()?,
+            cmd_sub: cmd_service
+                .subscriber_builder()
+                .buffer_size(ports::BUFFER)
+                .create()?,
             events: event_service.publisher_builder().create()?,
             cmd_service,
             input_ready,
@@ -377,6 +380,7 @@ impl ServoEnd {
         let lifecycle = dem_msgs::topics::SERVO_LIFECYCLE;
         let lifecycle_sub = ports::pubsub::<dem_msgs::LifecycleCommand>(&node, run, lifecycle)?
             .subscriber_builder()
+            .buffer_size(ports::BUFFER)
             .create()
             .with_context(|| format!("servo `{node_name}`: subscribing to {lifecycle}"))?;
         // answers to lifecycle commands are best effort: a servo serves even if the event
@@ -396,7 +400,10 @@ impl ServoEnd {
             node_name: node_name.to_string(),
             lifecycle_sub,
             events,
-            input_sub: input_service.subscriber_builder().create()?,
+            input_sub: input_service
+                .subscriber_builder()
+                .buffer_size(ports::BUFFER)
+                .create()?,
             cmd_pub: cmd_service.publisher_builder().create()?,
             cmd_ready: ports::event(&node, run, COMMAND_READY)?
                 .notifier_builder()

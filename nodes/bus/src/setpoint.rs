@@ -53,6 +53,7 @@ impl Setpoints {
     pub fn new(node: &Node<Svc>, run: &str) -> Result<Self> {
         let sub = ports::pubsub::<SetpointCommand>(node, run, dem_msgs::topics::SETPOINT)?
             .subscriber_builder()
+            .buffer_size(ports::BUFFER)
             .create()
             .context("subscribing to the setpoint topic")?;
         Ok(Setpoints {

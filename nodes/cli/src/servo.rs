@@ -124,6 +124,7 @@ pub fn setpoint(a: &SetpointArgs) -> Result<()> {
     let node = ports::node("dem_servo_setpoint")?;
     let events = ports::pubsub::<Event>(&node, &a.run, topics::EVENTS)?
         .subscriber_builder()
+        .buffer_size(ports::BUFFER)
         .create()
         .map_err(|e| anyhow!("subscribing to the events of run `{}`: {e:?}", a.run))?;
     let service = ports::pubsub::<SetpointCommand>(&node, &a.run, topics::SETPOINT)?;
@@ -280,6 +281,7 @@ fn send_lifecycle(
     let target = cmd.node_name()?.to_string();
     let events = ports::pubsub::<Event>(node, run, topics::EVENTS)?
         .subscriber_builder()
+        .buffer_size(ports::BUFFER)
         .create()
         .map_err(|e| anyhow!("subscribing to the events of run `{run}`: {e:?}"))?;
     let service = ports::pubsub::<LifecycleCommand>(node, run, topics::SERVO_LIFECYCLE)?;
@@ -401,6 +403,7 @@ pub fn swap(a: &SwapArgs) -> Result<i32> {
     let node = ports::node("dem_servo_swap")?;
     let inputs = ports::pubsub::<ServoInput>(&node, &a.run, topics::SERVO_INPUT)?
         .subscriber_builder()
+        .buffer_size(ports::BUFFER)
         .create()
         .map_err(|e| anyhow!("subscribing to the servo inputs of run `{}`: {e:?}", a.run))?;
     let span = Duration::from_millis(300);

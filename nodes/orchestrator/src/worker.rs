@@ -25,6 +25,7 @@ use anyhow::{Context, Result};
 use dem_bus::jobs::Job;
 use dem_msgs::{JobResult, JobStatus};
 use iceoryx2::port::client::Client;
+use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 
 use dem_bus::ports::Svc;
@@ -121,7 +122,11 @@ pub struct Worker {
     recorder: Option<Child>,
     record: Option<PathBuf>,
     node: Node<Svc>,
+    /// The job service, opened once (its live counts say whether a server is up).
+    jobs: dem_bus::jobs::JobService,
     client: JobClient,
+    /// Wake-ups from the job server after each answer (`dem_bus::jobs::JOBS_ANSWERED`).
+    answered: Listener<Svc>,
     next_id: u64,
     /// Restarts of the simulator so far.
     pub restarts: u32,
@@ -235,10 +240,16 @@ impl Worker {
         std::fs::create_dir_all(log_dir)
             .with_context(|| format!("creating {}", log_dir.display()))?;
         let node = dem_bus::ports::node(&format!("orchestrator_{run}"))?;
-        let client = dem_bus::jobs::service(&node, &run)?
+        let jobs = dem_bus::jobs::service(&node, &run)?;
+        let client = jobs
             .client_builder()
             .create()
             .context("creating the job client")?;
+        // made before the first job: no answer's wake-up can come before it
+        let answered = dem_bus::jobs::answered(&node, &run)?
+            .listener_builder()
+            .create()
+            .context("creating the job answer listener")?;
         let w = Worker {
             index,
             run,
@@ -250,7 +261,9 @@ impl Worker {
             recorder: None,
             record,
             node,
+            jobs,
             client,
+            answered,
             next_id: 1,
             restarts: 0,
             threads: threads.max(1),
@@ -402,6 +415,9 @@ impl Worker {
     }
 
     fn start_sim(&mut self) -> Result<()> {
+        // the ports of dead nodes (an earlier simulator or session killed outright) would
+        // count as a job server that is up: remove them before the new one starts
+        self.node.try_cleanup_dead_nodes();
         if let Some(s) = self.servo_args.clone().filter(|_| self.is_remote()) {
             return self.start_link(&s);
         }
@@ -639,7 +655,7 @@ impl Worker {
                 Ok(None) => {}
                 Err(e) => return Err(other(anyhow::anyhow!("receiving job {id}: {e:?}"))),
             }
-            if last_check.elapsed() > Duration::from_millis(100) {
+            if last_check.elapsed() >= dem_bus::jobs::ANSWER_CHECK {
                 last_check = Instant::now();
                 if stop.load(std::sync::atomic::Ordering::Relaxed) {
                     return Err(JobError::Interrupted { worker });
@@ -653,16 +669,27 @@ impl Worker {
                     self.ensure_servo(servo).map_err(other)?;
                 }
             }
-            std::thread::sleep(Duration::from_millis(2));
+            self.wait_answered(dem_bus::jobs::ANSWER_CHECK.saturating_sub(last_check.elapsed()));
         }
     }
 
-    fn client_servers(&self) -> usize {
-        self.node.try_cleanup_dead_nodes();
-        match dem_bus::jobs::service(&self.node, &self.run) {
-            Ok(s) => s.dynamic_config().number_of_servers(),
-            Err(_) => 0,
+    /// Blocks until the job server notifies an answer (or an earlier one's wake-up is still
+    /// pending), at most `timeout`. A signal ends the wait early; if the listener fails, this
+    /// falls back to a 2 ms sleep (the caller polls).
+    fn wait_answered(&self, timeout: Duration) {
+        use iceoryx2::port::listener::ListenerWaitError;
+        match self.answered.timed_wait(|_| {}, timeout) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+            Err(_) => std::thread::sleep(Duration::from_millis(2).min(timeout)),
         }
+    }
+
+    /// Job servers attached to the worker's job service. Dead nodes' ports are removed where
+    /// a simulator or link is (re)started ([`Worker::start_sim`], [`Worker::restart`],
+    /// [`Worker::ensure_link`]), not here: listing every node of the machine on each job
+    /// cost more CPU than the rest of the worker's thread.
+    fn client_servers(&self) -> usize {
+        self.jobs.dynamic_config().number_of_servers()
     }
 
     fn check_sim(&mut self) -> Result<(), JobError> {

@@ -4,8 +4,10 @@
 //! the nodes that need no engine (recorder, analysis) can open the services too.
 //!
 //! Two qualities of service:
-//! * the lock-step and monitoring topics ([`pubsub`], [`slice_pubsub`]): a small buffer whose
-//!   oldest sample is overwritten (a slow subscriber loses samples, the publisher never waits);
+//! * the lock-step and monitoring topics ([`pubsub`], [`slice_pubsub`]): a bounded buffer whose
+//!   oldest sample is overwritten (a slow subscriber loses samples, the publisher never waits).
+//!   The nodes' subscribers ask for [`BUFFER`] samples (`buffer_size(BUFFER)`); the fixed-size
+//!   services allow up to [`max_buffer`], which a recorder takes to wake up less often;
 //! * the campaign's results ([`results_pubsub`], [`results_slice_pubsub`], the topics of
 //!   [`is_results_topic`]): nothing may be lost, so no overflow, a large buffer, and publishers
 //!   ([`results_publisher`]) that wait for a full subscriber ([`RESULTS_SEND_TIMEOUT`] at most).
@@ -16,7 +18,6 @@ use anyhow::{Context, Result};
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::Builder as PubSubBuilder;
-use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use iceoryx2::service::port_factory::publisher::PortFactoryPublisher;
 
@@ -32,11 +33,40 @@ pub const MAX_PUBLISHERS: usize = 4;
 pub const MAX_SUBSCRIBERS: usize = 8;
 /// Nodes per service.
 pub const MAX_NODES: usize = 16;
-/// Samples a subscriber can hold before the oldest is overwritten.
+/// Samples a subscriber of a lock-step or monitoring topic holds before the oldest is
+/// overwritten: what the nodes' subscribers ask for (`buffer_size(BUFFER)`), and the most
+/// that the slice services allow.
 pub const BUFFER: usize = 8;
+/// Bytes of payload that one subscriber of a fixed-size service may hold at most: the service
+/// allows `RECORD_BUFFER_BYTES / size_of::<T>()` samples per subscriber ([`max_buffer`]). Each
+/// publisher of the service reserves this for each of its [`MAX_SUBSCRIBERS`] subscribers in
+/// shared memory (2 MiB per publisher).
+pub const RECORD_BUFFER_BYTES: usize = 256 * 1024;
+/// Most samples a subscriber of a fixed-size service may hold ([`max_buffer`]).
+pub const MAX_BUFFER: usize = 1024;
 
-/// The quality of service every publish-subscribe service of a run shares.
-fn with_qos<P, U>(builder: PubSubBuilder<P, U, Svc>) -> PubSubBuilder<P, U, Svc>
+/// The largest subscriber buffer (samples) of the fixed-size service of payload `T`:
+/// [`RECORD_BUFFER_BYTES`] / `size_of::<T>()`, within [`BUFFER`]..=[`MAX_BUFFER`]. A function
+/// of the type only, so that every opener of a service asks for the same.
+pub const fn max_buffer<T>() -> usize {
+    let size = std::mem::size_of::<T>();
+    let n = if size == 0 {
+        MAX_BUFFER
+    } else {
+        RECORD_BUFFER_BYTES / size
+    };
+    if n < BUFFER {
+        BUFFER
+    } else if n > MAX_BUFFER {
+        MAX_BUFFER
+    } else {
+        n
+    }
+}
+
+/// The quality of service every publish-subscribe service of a run shares, with subscriber
+/// buffers of at most `max_buffer` samples.
+fn with_qos<P, U>(builder: PubSubBuilder<P, U, Svc>, max_buffer: usize) -> PubSubBuilder<P, U, Svc>
 where
     P: std::fmt::Debug + IceoryxSend + ?Sized,
     U: std::fmt::Debug + ZeroCopySend,
@@ -45,29 +75,35 @@ where
         .max_publishers(MAX_PUBLISHERS)
         .max_subscribers(MAX_SUBSCRIBERS)
         .max_nodes(MAX_NODES)
-        .subscriber_max_buffer_size(BUFFER)
+        .subscriber_max_buffer_size(max_buffer)
         .history_size(0)
         .enable_safe_overflow(true)
 }
 
-/// Opens (or creates) the publish-subscribe service `/dem/<run>/<topic>` of payload `T`.
+/// Opens (or creates) the publish-subscribe service `/dem/<run>/<topic>` of payload `T`; its
+/// subscribers hold up to [`max_buffer::<T>`](max_buffer) samples (a subscriber that does not
+/// set its `buffer_size` gets that many).
 pub fn pubsub<T>(node: &Node<Svc>, run: &str, topic: &str) -> Result<PubSubFactory<Svc, T, ()>>
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
     let name = dem_msgs::service_name(run, topic)?;
-    with_qos(node.service_builder(&name).publish_subscribe::<T>())
-        .open_or_create()
-        .with_context(|| {
-            format!(
-                "opening service {name} (payload {})",
-                std::any::type_name::<T>()
-            )
-        })
+    with_qos(
+        node.service_builder(&name).publish_subscribe::<T>(),
+        max_buffer::<T>(),
+    )
+    .open_or_create()
+    .with_context(|| {
+        format!(
+            "opening service {name} (payload {})",
+            std::any::type_name::<T>()
+        )
+    })
 }
 
 /// Opens (or creates) the slice service `/dem/<run>/<topic>` of `[T]` with a
-/// [`dem_msgs::SnapshotHeader`] user header, with the quality of service of [`pubsub`].
+/// [`dem_msgs::SnapshotHeader`] user header, with the quality of service of [`pubsub`] but
+/// subscriber buffers of [`BUFFER`] slices at most (a slice is a whole network).
 pub fn slice_pubsub<T>(
     node: &Node<Svc>,
     run: &str,
@@ -81,6 +117,7 @@ where
         node.service_builder(&name)
             .publish_subscribe::<[T]>()
             .user_header::<dem_msgs::SnapshotHeader>(),
+        BUFFER,
     )
     .open_or_create()
     .with_context(|| {
@@ -235,8 +272,12 @@ where
         })
 }
 
-/// Opens (or creates) the event service `/dem/<run>/<topic>` (wake-ups of the lock step).
-pub fn event(node: &Node<Svc>, run: &str, topic: &str) -> Result<EventFactory<Svc>> {
+/// An event service factory of a run.
+pub type EventFactory = iceoryx2::service::port_factory::event::PortFactory<Svc>;
+
+/// Opens (or creates) the event service `/dem/<run>/<topic>` (wake-ups of the lock step and of
+/// the job clients).
+pub fn event(node: &Node<Svc>, run: &str, topic: &str) -> Result<EventFactory> {
     let name = dem_msgs::service_name(run, topic)?;
     node.service_builder(&name)
         .event()

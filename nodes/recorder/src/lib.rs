@@ -27,6 +27,9 @@ pub use reader::{
     MAX_CHUNK_BYTES, McapReader, RecordedMessage, Recording, Source, TopicInfo, Truncation,
     topic_matches,
 };
-pub use record::{RecordSummary, Recorder, RecorderConfig, TopicCounts};
+pub use record::{
+    DEFAULT_MAX_RATE_HZ, DEFAULT_MAX_SLICE_RATE_HZ, DEFAULT_POLL_MAX, MAX_POLL_MAX, MAX_RATE_HZ,
+    MIN_POLL_MAX, MIN_RATE_HZ, RecordSummary, Recorder, RecorderConfig, TopicCounts,
+};
 pub use replay::{ReplayCounts, ReplayOptions, Speed, replay, replay_recording};
 pub use writer::{Compression, McapWriter, TopicStats, WriteStats, WriterOptions};

@@ -5,13 +5,21 @@
 //! their publishers wait for the recorder instead of overwriting.
 //!
 //! **Waiting.** The topics have no wake-up events (only the lock step has), so the recorder
-//! polls: it drains every subscriber with `receive()` and, when a pass found nothing, sleeps.
-//! The sleep starts at [`RecorderConfig::poll`] (200 µs) after a pass that received samples
-//! and doubles after each empty pass up to [`RecorderConfig::poll_max`] (1 ms). A subscriber
-//! buffers [`dem_ports::BUFFER`] samples and the oldest is overwritten when it is full, so
-//! the sleep bounds the rate recorded without loss: 8 samples per topic per sleep, i.e. 40 kHz
-//! per topic while samples flow, 8 kHz for the first burst after a quiet spell. Idle, the
-//! recorder wakes 1000 times a second (about 3 % of one core here for the default topics).
+//! polls: it drains every subscriber with `receive()`, then sleeps until the next pass, at a
+//! fixed interval ([`Recorder::interval`]) that follows from the subscriber buffers and the
+//! rates to record without loss. A subscriber of a topic with safe overflow holds `b` samples
+//! and the oldest is overwritten when it is full, so a topic published at `r` Hz must be
+//! drained every `b / r` seconds; the recorder drains every `b / (2 r)` seconds, half that, so
+//! that a pass which wakes late by as much again still loses nothing. `r` is
+//! [`RecorderConfig::max_rate_hz`] (40 kHz) for the fixed-size topics, whose subscribers take
+//! the most the service allows ([`dem_ports::max_buffer`]: 1024 `CellState`s, so 12.8 ms
+//! between passes), and [`RecorderConfig::max_slice_rate_hz`] (4 kHz) for the snapshot slices
+//! (8 slices: 1 ms). The loss-free results topics set no bound (their publishers wait for
+//! the recorder); [`RecorderConfig::poll_max`] (20 ms) caps the interval, and with it that
+//! wait and the reaction to `stop`. The guarantee holds from the first sample after a quiet
+//! spell as well as while samples flow. Idle, the recorder of a worker wakes about 80 times
+//! a second (it woke 1000 to 5000 times a second with 8-sample buffers and a 0.2-1 ms
+//! sleep, which cost 2-5 % of a core on this machine, almost all of it in the wake-ups).
 //!
 //! Every received sample is validated (`dem_msgs` `validate`) before it is written: a sample
 //! that fails is counted as invalid and not written (its CDR form would not be faithful).
@@ -29,6 +37,7 @@ use dem_msgs::{
 use dem_ports::{self as ports, Svc};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::Node;
+use iceoryx2::service::port_factory::PortFactory as _;
 
 use crate::kinds::{FixedMessage, Kind, SliceKind, is_canonical};
 use crate::with_fixed_kind;
@@ -42,9 +51,15 @@ pub struct RecorderConfig {
     /// Topics relative to the run; each one's type follows from its last segment
     /// ([`Kind::for_topic`]).
     pub topics: Vec<String>,
-    /// Sleep after an empty pass that follows a pass with samples.
-    pub poll: Duration,
-    /// Longest sleep: each further empty pass doubles the sleep up to this.
+    /// Highest publication rate of one fixed-size topic that is recorded without loss, Hz
+    /// (1..=1e6; default 40 000). The interval between passes follows from it and the
+    /// subscriber buffers (module doc).
+    pub max_rate_hz: f64,
+    /// The same for the snapshot slice topics (`particles`, `contacts`) with safe overflow, Hz
+    /// (1..=1e6; default 4000): their buffers hold only [`dem_ports::BUFFER`] slices.
+    pub max_slice_rate_hz: f64,
+    /// Longest sleep between passes (100 µs..=1 s; default 20 ms): bounds the wait of a
+    /// loss-free publisher for a full recorder and the reaction to `stop`.
     pub poll_max: Duration,
     /// Close the open chunk and flush the file this often (bounds what a kill loses).
     pub flush_every: Duration,
@@ -61,12 +76,55 @@ impl RecorderConfig {
                 .iter()
                 .map(|t| t.to_string())
                 .collect(),
-            poll: Duration::from_micros(200),
-            poll_max: Duration::from_millis(1),
+            max_rate_hz: DEFAULT_MAX_RATE_HZ,
+            max_slice_rate_hz: DEFAULT_MAX_SLICE_RATE_HZ,
+            poll_max: DEFAULT_POLL_MAX,
             flush_every: Duration::from_secs(1),
             node_name: "recorder".to_string(),
         }
     }
+
+    /// Checks every field against its range; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        for (field, v) in [
+            ("max_rate_hz", self.max_rate_hz),
+            ("max_slice_rate_hz", self.max_slice_rate_hz),
+        ] {
+            if !(v.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&v)) {
+                bail!("recorder {field} = {v} Hz: must be within {MIN_RATE_HZ}..={MAX_RATE_HZ} Hz");
+            }
+        }
+        if !(MIN_POLL_MAX..=MAX_POLL_MAX).contains(&self.poll_max) {
+            bail!(
+                "recorder poll_max = {} µs: must be within {}..={} µs",
+                self.poll_max.as_micros(),
+                MIN_POLL_MAX.as_micros(),
+                MAX_POLL_MAX.as_micros()
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Default [`RecorderConfig::max_rate_hz`], Hz.
+pub const DEFAULT_MAX_RATE_HZ: f64 = 40_000.0;
+/// Default [`RecorderConfig::max_slice_rate_hz`], Hz.
+pub const DEFAULT_MAX_SLICE_RATE_HZ: f64 = 4_000.0;
+/// Default [`RecorderConfig::poll_max`].
+pub const DEFAULT_POLL_MAX: Duration = Duration::from_millis(20);
+/// Lowest rate accepted for [`RecorderConfig::max_rate_hz`] and `max_slice_rate_hz`, Hz.
+pub const MIN_RATE_HZ: f64 = 1.0;
+/// Highest rate accepted for [`RecorderConfig::max_rate_hz`] and `max_slice_rate_hz`, Hz.
+pub const MAX_RATE_HZ: f64 = 1.0e6;
+/// Shortest [`RecorderConfig::poll_max`].
+pub const MIN_POLL_MAX: Duration = Duration::from_micros(100);
+/// Longest [`RecorderConfig::poll_max`].
+pub const MAX_POLL_MAX: Duration = Duration::from_secs(1);
+
+/// The time within which a subscriber of `buffer` samples must be drained so that a topic
+/// published at `rate_hz` loses nothing, with the factor 2 of headroom of the module doc.
+fn drain_within(buffer: usize, rate_hz: f64) -> Duration {
+    Duration::from_secs_f64(buffer as f64 / (2.0 * rate_hz))
 }
 
 /// Counts of one topic.
@@ -114,8 +172,11 @@ impl RecordSummary {
 trait Port<W: Write + Seek> {
     fn name(&self) -> &str;
     fn counts(&self) -> &TopicCounts;
-    /// Writes every pending sample; returns how many were received.
+    /// Writes every pending sample, at most [`MAX_PER_PASS`]; returns how many were received.
     fn drain(&mut self, writer: &mut McapWriter<W>) -> Result<usize>;
+    /// How soon after a pass the next one must come for this topic to lose nothing at its
+    /// highest rate; `None` for a loss-free topic (its publisher waits).
+    fn drain_within(&self) -> Option<Duration>;
 }
 
 struct SubPort<T: FixedMessage> {
@@ -124,10 +185,14 @@ struct SubPort<T: FixedMessage> {
     sub: Subscriber<Svc, T, ()>,
     counts: TopicCounts,
     warned: bool,
+    drain_within: Option<Duration>,
 }
 
-/// Most samples taken from one subscriber in one pass (keeps the other topics served).
+/// Most samples taken from one subscriber in one pass (keeps the other topics served); a pass
+/// that takes this many from a subscriber is followed by another one at once.
 const MAX_PER_PASS: usize = 1024;
+// a full buffer is drained in one pass
+const _: () = assert!(MAX_PER_PASS >= ports::MAX_BUFFER && MAX_PER_PASS >= ports::BUFFER);
 
 impl<T: FixedMessage, W: Write + Seek> Port<W> for SubPort<T> {
     fn name(&self) -> &str {
@@ -136,6 +201,10 @@ impl<T: FixedMessage, W: Write + Seek> Port<W> for SubPort<T> {
 
     fn counts(&self) -> &TopicCounts {
         &self.counts
+    }
+
+    fn drain_within(&self) -> Option<Duration> {
+        self.drain_within
     }
 
     fn drain(&mut self, writer: &mut McapWriter<W>) -> Result<usize> {
@@ -174,18 +243,30 @@ impl<T: FixedMessage, W: Write + Seek> Port<W> for SubPort<T> {
     }
 }
 
+/// The drain bound of a subscriber of `buffer` samples on a service with or without safe
+/// overflow, for a topic of at most `rate_hz`.
+fn bound(safe_overflow: bool, buffer: usize, rate_hz: f64) -> Option<Duration> {
+    safe_overflow.then(|| drain_within(buffer, rate_hz))
+}
+
 fn sub_port<T: FixedMessage, W: Write + Seek>(
     node: &Node<Svc>,
-    run: &str,
+    cfg: &RecorderConfig,
     name: &str,
     writer: &mut McapWriter<W>,
 ) -> Result<Box<dyn Port<W>>> {
-    let topic = dem_msgs::topic(run, name)?;
-    let service = ports::pubsub_for::<T>(node, run, name)?;
+    let topic = dem_msgs::topic(&cfg.run, name)?;
+    let service = ports::pubsub_for::<T>(node, &cfg.run, name)?;
+    // no buffer_size: the most the service allows (dem_ports::max_buffer)
     let sub = service
         .subscriber_builder()
         .create()
         .with_context(|| format!("subscribing to {topic}"))?;
+    let drain_within = bound(
+        service.static_config().has_safe_overflow(),
+        sub.buffer_size(),
+        cfg.max_rate_hz,
+    );
     writer.add_topic::<T>(&topic)?;
     Ok(Box::new(SubPort::<T> {
         name: name.to_string(),
@@ -193,6 +274,7 @@ fn sub_port<T: FixedMessage, W: Write + Seek>(
         sub,
         counts: TopicCounts::default(),
         warned: false,
+        drain_within,
     }))
 }
 
@@ -242,6 +324,7 @@ struct SlicePort<M: SliceMessage> {
     sub: Subscriber<Svc, [M::Record], SnapshotHeader>,
     counts: TopicCounts,
     warned: bool,
+    drain_within: Option<Duration>,
 }
 
 impl<M: SliceMessage, W: Write + Seek> Port<W> for SlicePort<M> {
@@ -251,6 +334,10 @@ impl<M: SliceMessage, W: Write + Seek> Port<W> for SlicePort<M> {
 
     fn counts(&self) -> &TopicCounts {
         &self.counts
+    }
+
+    fn drain_within(&self) -> Option<Duration> {
+        self.drain_within
     }
 
     fn drain(&mut self, writer: &mut McapWriter<W>) -> Result<usize> {
@@ -292,16 +379,21 @@ impl<M: SliceMessage, W: Write + Seek> Port<W> for SlicePort<M> {
 
 fn slice_port<M: SliceMessage, W: Write + Seek>(
     node: &Node<Svc>,
-    run: &str,
+    cfg: &RecorderConfig,
     name: &str,
     writer: &mut McapWriter<W>,
 ) -> Result<Box<dyn Port<W>>> {
-    let topic = dem_msgs::topic(run, name)?;
-    let service = ports::slice_pubsub_for::<M::Record>(node, run, name)?;
+    let topic = dem_msgs::topic(&cfg.run, name)?;
+    let service = ports::slice_pubsub_for::<M::Record>(node, &cfg.run, name)?;
     let sub = service
         .subscriber_builder()
         .create()
         .with_context(|| format!("subscribing to {topic}"))?;
+    let drain_within = bound(
+        service.static_config().has_safe_overflow(),
+        sub.buffer_size(),
+        cfg.max_slice_rate_hz,
+    );
     writer.add_topic::<M>(&topic)?;
     Ok(Box::new(SlicePort::<M> {
         name: name.to_string(),
@@ -309,6 +401,7 @@ fn slice_port<M: SliceMessage, W: Write + Seek>(
         sub,
         counts: TopicCounts::default(),
         warned: false,
+        drain_within,
     }))
 }
 
@@ -319,6 +412,7 @@ pub struct Recorder<W: Write + Seek> {
     ports: Vec<Box<dyn Port<W>>>,
     writer: McapWriter<W>,
     cfg: RecorderConfig,
+    interval: Duration,
 }
 
 impl<W: Write + Seek> Recorder<W> {
@@ -326,6 +420,7 @@ impl<W: Write + Seek> Recorder<W> {
     /// QoS of [`dem_ports`]) and declares the topics' channels in `writer`. Samples
     /// published from now on are recorded.
     pub fn new(cfg: RecorderConfig, mut writer: McapWriter<W>) -> Result<Self> {
+        cfg.validate()?;
         if cfg.topics.is_empty() {
             bail!("no topic to record");
         }
@@ -339,7 +434,7 @@ impl<W: Write + Seek> Recorder<W> {
                 Some(SliceKind::Particles) => {
                     list.push(slice_port::<ParticleSnapshot, W>(
                         &node,
-                        &cfg.run,
+                        &cfg,
                         name,
                         &mut writer,
                     )?);
@@ -348,7 +443,7 @@ impl<W: Write + Seek> Recorder<W> {
                 Some(SliceKind::Contacts) => {
                     list.push(slice_port::<ContactSnapshot, W>(
                         &node,
-                        &cfg.run,
+                        &cfg,
                         name,
                         &mut writer,
                     )?);
@@ -369,25 +464,45 @@ impl<W: Write + Seek> Recorder<W> {
                 )
             })?;
             let port =
-                with_fixed_kind!(kind, T => sub_port::<T, W>(&node, &cfg.run, name, &mut writer))?;
+                with_fixed_kind!(kind, T => sub_port::<T, W>(&node, &cfg, name, &mut writer))?;
             list.push(port);
         }
         writer.flush()?;
+        let interval = list
+            .iter()
+            .filter_map(|p| p.drain_within())
+            .fold(cfg.poll_max, Duration::min);
         Ok(Recorder {
             _node: node,
             ports: list,
             writer,
             cfg,
+            interval,
         })
+    }
+
+    /// The time from the start of one pass to the start of the next while nothing is
+    /// pending: the shortest drain bound of the subscribers (module doc), at most
+    /// [`RecorderConfig::poll_max`].
+    pub fn interval(&self) -> Duration {
+        self.interval
     }
 
     /// One pass over every subscriber; returns the samples received.
     pub fn poll_once(&mut self) -> Result<usize> {
-        let mut n = 0;
+        Ok(self.pass()?.0)
+    }
+
+    /// One pass; returns the samples received and whether a subscriber gave
+    /// [`MAX_PER_PASS`] (it may hold more).
+    fn pass(&mut self) -> Result<(usize, bool)> {
+        let (mut n, mut full) = (0, false);
         for p in &mut self.ports {
-            n += p.drain(&mut self.writer)?;
+            let k = p.drain(&mut self.writer)?;
+            n += k;
+            full |= k >= MAX_PER_PASS;
         }
-        Ok(n)
+        Ok((n, full))
     }
 
     /// Records until `stop` is set (polling as the module doc says, flushing every
@@ -404,20 +519,19 @@ impl<W: Write + Seek> Recorder<W> {
         mut on_flush: impl FnMut(&WriteStats) -> Result<()>,
     ) -> Result<()> {
         let mut last_flush = Instant::now();
-        let max = self.cfg.poll_max.max(self.cfg.poll);
-        let mut sleep = self.cfg.poll;
         while !stop.load(Ordering::Relaxed) {
-            let n = self.poll_once()?;
+            let start = Instant::now();
+            let (_, full) = self.pass()?;
             if last_flush.elapsed() >= self.cfg.flush_every {
                 self.writer.flush()?;
                 on_flush(&self.writer.stats())?;
                 last_flush = Instant::now();
             }
-            if n == 0 {
-                std::thread::sleep(sleep);
-                sleep = (sleep * 2).min(max);
-            } else {
-                sleep = self.cfg.poll;
+            // the interval runs from the start of the pass: the time spent writing counts
+            if let Some(rest) = self.interval.checked_sub(start.elapsed())
+                && !full
+            {
+                std::thread::sleep(rest);
             }
         }
         while self.poll_once()? > 0 {}

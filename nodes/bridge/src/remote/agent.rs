@@ -122,6 +122,7 @@ impl Telemetry {
                 dem_msgs::topics::CELL_STATE,
             )?
             .subscriber_builder()
+            .buffer_size(dem_bus::ports::BUFFER)
             .create()
             .context("subscribing to the simulator's cell_state")?,
             events: dem_bus::ports::pubsub::<dem_msgs::Event>(
@@ -130,6 +131,7 @@ impl Telemetry {
                 dem_msgs::topics::EVENTS,
             )?
             .subscriber_builder()
+            .buffer_size(dem_bus::ports::BUFFER)
             .create()
             .context("subscribing to the simulator's events")?,
             cell_state_out: dds
@@ -495,7 +497,12 @@ pub fn run(cfg: AgentConfig) -> Result<()> {
         &sim_run,
         dem_msgs::topics::JOB_PROGRESS,
     )
-    .and_then(|s| s.subscriber_builder().create().map_err(Into::into))
+    .and_then(|s| {
+        s.subscriber_builder()
+            .buffer_size(dem_bus::ports::BUFFER)
+            .create()
+            .map_err(Into::into)
+    })
     .map_err(|e| eprintln!("dem-bridge worker: no progress of the simulator: {e:#}"))
     .ok();
     let mut bg = Background {

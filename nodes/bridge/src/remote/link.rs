@@ -688,6 +688,10 @@ fn serve(link: &mut Link, stop: &AtomicBool) -> Result<()> {
         .server_builder()
         .create()
         .context("creating the job server")?;
+    let answered = dem_bus::jobs::answered(&iox, &run)?
+        .notifier_builder()
+        .create()
+        .context("creating the job answer notifier")?;
     if let Some(t) = &mut link.bg.telemetry {
         let publisher = |topic: &str| format!("creating the {topic} publisher of /dem/{run}");
         t.publishers = Some(TelemetryPublishers {
@@ -763,6 +767,13 @@ fn serve(link: &mut Link, stop: &AtomicBool) -> Result<()> {
             eprintln!("dem-bridge link: answering job {}: {e}", request.job_id);
         }
         drop(active);
+        // wake the client (best effort: it also looks every dem_bus::jobs::ANSWER_CHECK)
+        if let Err(e) = answered.notify() {
+            eprintln!(
+                "dem-bridge link: notifying the answer of job {}: {e}",
+                request.job_id
+            );
+        }
         eprintln!(
             "dem-bridge link: job {} ({:?}) {:?} in {:.3} s",
             request.job_id,

@@ -892,6 +892,10 @@ fn serve(args: &Args, node: &Node<Svc>, stage: &mut Stage, mut lab: Option<Lab>)
         .server_builder()
         .create()
         .context("creating the job server")?;
+    let answered = dem_bus::jobs::answered(node, &args.run)?
+        .notifier_builder()
+        .create()
+        .context("creating the job answer notifier")?;
     eprintln!("dem-sim: serving jobs on /dem/{}/jobs", args.run);
     loop {
         if stage.stop.load(Ordering::Relaxed) {
@@ -936,6 +940,13 @@ fn serve(args: &Args, node: &Node<Svc>, stage: &mut Stage, mut lab: Option<Lab>)
             eprintln!("dem-sim: answering job {}: {e}", request.job_id);
         }
         drop(active);
+        // wake the client (best effort: it also looks every dem_bus::jobs::ANSWER_CHECK)
+        if let Err(e) = answered.notify() {
+            eprintln!(
+                "dem-sim: notifying the answer of job {}: {e}",
+                request.job_id
+            );
+        }
         if outcome.exit {
             return Ok(());
         }

@@ -39,11 +39,17 @@ struct Args {
     /// Close the open chunk and flush the file every this many milliseconds.
     #[arg(long, default_value_t = 1000)]
     flush_ms: u64,
-    /// Sleep after an empty poll that follows one with samples, microseconds.
-    #[arg(long, default_value_t = 200)]
-    poll_us: u64,
-    /// Longest sleep between polls (each empty poll doubles the sleep up to this), microseconds.
-    #[arg(long, default_value_t = 1000)]
+    /// Highest rate of one fixed-size topic recorded without loss, Hz (1..=1e6). The time
+    /// between polls follows from it and the subscriber buffers: half the time such a topic
+    /// takes to fill its buffer.
+    #[arg(long, default_value_t = dem_recorder::DEFAULT_MAX_RATE_HZ)]
+    max_rate_hz: f64,
+    /// The same for the snapshot slice topics (particles, contacts), Hz (1..=1e6).
+    #[arg(long, default_value_t = dem_recorder::DEFAULT_MAX_SLICE_RATE_HZ)]
+    max_slice_rate_hz: f64,
+    /// Longest time between polls, microseconds (100..=1000000): bounds the wait of a
+    /// loss-free publisher and the reaction to a signal.
+    #[arg(long, default_value_t = dem_recorder::DEFAULT_POLL_MAX.as_micros() as u64)]
     poll_max_us: u64,
     /// Chunk compression: zstd, lz4 or none.
     #[arg(long, default_value = "zstd")]
@@ -123,21 +129,26 @@ fn main() -> Result<()> {
         compression,
         ..WriterOptions::default()
     };
-    let writer = McapWriter::create(&out, &options)?;
     let cfg = RecorderConfig {
         run: args.run.clone(),
         topics: args.topics.clone(),
-        poll: Duration::from_micros(args.poll_us),
+        max_rate_hz: args.max_rate_hz,
+        max_slice_rate_hz: args.max_slice_rate_hz,
         poll_max: Duration::from_micros(args.poll_max_us),
         flush_every: Duration::from_millis(args.flush_ms),
         node_name: args.node_name.clone(),
     };
+    // before the file is created: a bad value leaves nothing behind
+    cfg.validate()
+        .context("--max-rate-hz, --max-slice-rate-hz or --poll-max-us")?;
+    let writer = McapWriter::create(&out, &options)?;
     let mut recorder = Recorder::new(cfg, writer)?;
     eprintln!(
-        "dem-recorder: recording {} of run {} into {}",
+        "dem-recorder: recording {} of run {} into {}, polling every {:.1} ms",
         args.topics.join(", "),
         args.run,
-        out.display()
+        out.display(),
+        recorder.interval().as_secs_f64() * 1e3
     );
     let start = Instant::now();
     // in a bag folder, metadata.yaml follows every flush, so it matches the file even after a
