@@ -742,7 +742,9 @@ impl Worker {
 
     /// Stops the worker's processes (shutdown job first, then signals).
     pub fn shutdown(mut self) {
+        // (a simulator that died is not asked: its server may still be counted)
         if self.sim.is_some()
+            && self.check_sim().is_ok()
             && self.client_servers() > 0
             && let Ok(req) = Job::Shutdown.request(u64::MAX)
             && let Ok(p) = self.client.send_copy(req)

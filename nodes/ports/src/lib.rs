@@ -49,11 +49,10 @@ pub const MAX_BUFFER: usize = 1024;
 /// [`RECORD_BUFFER_BYTES`] / `size_of::<T>()`, within [`BUFFER`]..=[`MAX_BUFFER`]. A function
 /// of the type only, so that every opener of a service asks for the same.
 pub const fn max_buffer<T>() -> usize {
-    let size = std::mem::size_of::<T>();
-    let n = if size == 0 {
-        MAX_BUFFER
-    } else {
-        RECORD_BUFFER_BYTES / size
+    // a zero-sized payload: as many as allowed
+    let n = match RECORD_BUFFER_BYTES.checked_div(std::mem::size_of::<T>()) {
+        Some(n) => n,
+        None => MAX_BUFFER,
     };
     if n < BUFFER {
         BUFFER

@@ -12,13 +12,13 @@
 //! drained every `b / r` seconds; the recorder drains every `b / (2 r)` seconds, half that, so
 //! that a pass which wakes late by as much again still loses nothing. `r` is
 //! [`RecorderConfig::max_rate_hz`] (40 kHz) for the fixed-size topics, whose subscribers take
-//! the most the service allows ([`dem_ports::max_buffer`]: 1024 `CellState`s, so 12.8 ms
-//! between passes), and [`RecorderConfig::max_slice_rate_hz`] (4 kHz) for the snapshot slices
+//! the most the service allows ([`dem_ports::max_buffer`]: 1024 `CellState`s, 12.8 ms
+//! between passes; about 900 `Event`s, so 11.4 ms for a worker's recorder), and [`RecorderConfig::max_slice_rate_hz`] (4 kHz) for the snapshot slices
 //! (8 slices: 1 ms). The loss-free results topics set no bound (their publishers wait for
 //! the recorder); [`RecorderConfig::poll_max`] (20 ms) caps the interval, and with it that
 //! wait and the reaction to `stop`. The guarantee holds from the first sample after a quiet
-//! spell as well as while samples flow. Idle, the recorder of a worker wakes about 80 times
-//! a second (it woke 1000 to 5000 times a second with 8-sample buffers and a 0.2-1 ms
+//! spell as well as while samples flow. A worker's recorder wakes about 90 times a second,
+//! busy or idle (it woke 1000 to 5000 times a second with 8-sample buffers and a 0.2-1 ms
 //! sleep, which cost 2-5 % of a core on this machine, almost all of it in the wake-ups).
 //!
 //! Every received sample is validated (`dem_msgs` `validate`) before it is written: a sample

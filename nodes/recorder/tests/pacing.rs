@@ -149,7 +149,8 @@ fn a_full_buffer_between_two_passes_is_recorded_whole() -> Result<()> {
 
 #[test]
 fn bad_pacing_settings_are_refused_naming_the_field() {
-    let bad: [(&str, fn(&mut RecorderConfig)); 6] = [
+    type Edit = fn(&mut RecorderConfig);
+    let bad: [(&str, Edit); 6] = [
         ("max_rate_hz", |c| c.max_rate_hz = 0.0),
         ("max_rate_hz", |c| c.max_rate_hz = f64::NAN),
         ("max_rate_hz", |c| c.max_rate_hz = 2.0 * MAX_RATE_HZ),
@@ -162,7 +163,7 @@ fn bad_pacing_settings_are_refused_naming_the_field() {
     for (field, edit) in bad {
         let mut cfg = RecorderConfig::new("pace_bad");
         edit(&mut cfg);
-        let e = cfg.validate().err().expect("refused");
+        let e = cfg.validate().expect_err("refused");
         let text = format!("{e:#}");
         assert!(
             text.contains(field) && text.contains("must be within"),
