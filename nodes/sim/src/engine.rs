@@ -33,7 +33,9 @@ use serde::{Deserialize, Serialize};
 use crate::cell::{Cell, Mat2, Vec2};
 
 use crate::error::{SimError, SimResult};
-use crate::forces::{Accumulated, Body, ForceInputs, WorstOverlap, contact_forces_accumulate};
+use crate::forces::{
+    Accumulated, Body, ForceInputs, PairLoop, WorstOverlap, contact_forces_add_with,
+};
 use crate::neighbors::NeighborList;
 use crate::params::ContactLaw;
 use crate::particles::Particles;
@@ -289,9 +291,19 @@ impl Engine {
         let block = m.div_ceil(FORCE_BLOCKS).max(1);
         self.acc.resize(FORCE_BLOCKS * n, Accumulated::default());
         let particles_ref: &Particles = particles;
+        let pair_loop = PairLoop::fastest();
         let block_forces = |b: usize, (acc, pairs, ut, fnorm, ftan): &mut BlockParts<'_>| {
-            let mut w =
-                contact_forces_accumulate(&inputs, particles_ref, pairs, ut, fnorm, ftan, acc);
+            // the buffers are zero here: the previous combination zeroed what it read
+            let mut w = contact_forces_add_with(
+                pair_loop,
+                &inputs,
+                particles_ref,
+                pairs,
+                ut,
+                fnorm,
+                ftan,
+                acc,
+            );
             w.pair += b * block;
             w
         };
@@ -322,12 +334,9 @@ impl Engine {
                     .reduce(WorstOverlap::default, crate::forces::worse)
             }
         };
-        // blocks beyond the last non-empty one (fewer pairs than blocks) hold no pairs
-        let used = m.div_ceil(block).min(FORCE_BLOCKS);
-        for acc in self.acc.chunks_mut(n.max(1)).skip(used) {
-            acc.iter_mut().for_each(|a| *a = Accumulated::default());
-        }
         if worst.ratio.is_nan() || worst.ratio > self.limits.max_overlap {
+            // no combination follows: restore the zero buffers of the next pass
+            self.acc.fill(Accumulated::default());
             let p = neighbors.pairs[worst.pair];
             return Err(SimError::BlowUp {
                 step: *step,
@@ -356,16 +365,25 @@ impl Engine {
             ..
         } = &mut state.particles;
         let combine = CombineInputs {
-            acc: &self.acc,
             recip: &self.reciprocals,
             radius,
-            n: radius.len(),
             kick,
         };
-        let range = |base: usize, (v, omega, force, torque): &mut CombineParts<'_>| {
+        let mut parts: Vec<CombineParts<'_>> = buffer_parts(&mut self.acc, radius.len())
+            .into_iter()
+            .zip(v.chunks_mut(KICK_CHUNK))
+            .zip(omega.chunks_mut(KICK_CHUNK))
+            .zip(force.chunks_mut(KICK_CHUNK))
+            .zip(torque.chunks_mut(KICK_CHUNK))
+            .map(|((((acc, v), omega), force), torque)| (acc, v, omega, force, torque))
+            .collect();
+        let range = |chunk: usize, (acc, v, omega, force, torque): &mut CombineParts<'_>| {
             for k in 0..v.len() {
+                let p = chunk * KICK_CHUNK + k;
                 combine.combine_and_kick(
-                    base + k,
+                    p,
+                    k,
+                    acc,
                     &mut v[k],
                     &mut omega[k],
                     &mut force[k],
@@ -374,25 +392,11 @@ impl Engine {
             }
         };
         match &self.team {
-            Some(team) => {
-                let mut parts: Vec<CombineParts<'_>> = v
-                    .chunks_mut(KICK_CHUNK)
-                    .zip(omega.chunks_mut(KICK_CHUNK))
-                    .zip(force.chunks_mut(KICK_CHUNK))
-                    .zip(torque.chunks_mut(KICK_CHUNK))
-                    .map(|(((v, omega), force), torque)| (v, omega, force, torque))
-                    .collect();
-                team.for_each_part(&mut parts, |k, p| range(k * KICK_CHUNK, p));
-            }
-            None => v
-                .par_chunks_mut(KICK_CHUNK)
-                .zip(omega.par_chunks_mut(KICK_CHUNK))
-                .zip(force.par_chunks_mut(KICK_CHUNK))
-                .zip(torque.par_chunks_mut(KICK_CHUNK))
+            Some(team) => team.for_each_part(&mut parts, range),
+            None => parts
+                .par_iter_mut()
                 .enumerate()
-                .for_each(|(chunk, (((v, omega), force), torque))| {
-                    range(chunk * KICK_CHUNK, &mut (v, omega, force, torque))
-                }),
+                .for_each(|(chunk, part)| range(chunk, part)),
         }
     }
 
@@ -593,10 +597,8 @@ impl Engine {
             ..
         } = &mut state.particles;
         let combine = CombineInputs {
-            acc: &self.acc,
             recip: &self.reciprocals,
             radius,
-            n: radius.len(),
             kick: Some(kick),
         };
         let shared = DriftInputs {
@@ -607,13 +609,31 @@ impl Engine {
             h_mid_inv: cell.h_mid_inv,
             dt: state.dt,
         };
-        let bodies = &mut self.bodies;
-        let fused = |base: usize, (s, v, omega, force, torque, r): &mut FusedParts<'_>| {
-            let mut out = (0.0, None);
+        let mut parts: Vec<(FusedParts<'_>, (f64, Option<usize>))> =
+            buffer_parts(&mut self.acc, radius.len())
+                .into_iter()
+                .zip(s.chunks_mut(KICK_CHUNK))
+                .zip(v.chunks_mut(KICK_CHUNK))
+                .zip(omega.chunks_mut(KICK_CHUNK))
+                .zip(force.chunks_mut(KICK_CHUNK))
+                .zip(torque.chunks_mut(KICK_CHUNK))
+                .zip(self.bodies.chunks_mut(KICK_CHUNK))
+                .map(|((((((acc, s), v), omega), f), t), r)| {
+                    ((acc, s, v, omega, f, t, r), (0.0, None))
+                })
+                .collect();
+        let fused = |chunk: usize,
+                     ((acc, s, v, omega, force, torque, r), out): &mut (
+            FusedParts<'_>,
+            (f64, Option<usize>),
+        )| {
+            *out = (0.0, None);
             for k in 0..s.len() {
-                let p = base + k;
+                let p = chunk * KICK_CHUNK + k;
                 combine.combine_and_kick(
                     p,
+                    k,
+                    acc,
                     &mut v[k],
                     &mut omega[k],
                     &mut force[k],
@@ -628,40 +648,20 @@ impl Engine {
                     &mut omega[k],
                     &mut r[k],
                 );
-                note_drift(&mut out, p, d2, omega[k]);
+                note_drift(out, p, d2, omega[k]);
             }
-            out
         };
         match &self.team {
-            Some(team) => {
-                let mut parts: Vec<(FusedParts<'_>, (f64, Option<usize>))> = s
-                    .chunks_mut(KICK_CHUNK)
-                    .zip(v.chunks_mut(KICK_CHUNK))
-                    .zip(omega.chunks_mut(KICK_CHUNK))
-                    .zip(force.chunks_mut(KICK_CHUNK))
-                    .zip(torque.chunks_mut(KICK_CHUNK))
-                    .zip(bodies.chunks_mut(KICK_CHUNK))
-                    .map(|(((((s, v), omega), f), t), r)| ((s, v, omega, f, t, r), (0.0, None)))
-                    .collect();
-                team.for_each_part(&mut parts, |k, (p, out)| *out = fused(k * KICK_CHUNK, p));
-                parts
-                    .into_iter()
-                    .map(|(_, out)| out)
-                    .fold((0.0, None), worst_drift)
-            }
-            None => s
-                .par_chunks_mut(KICK_CHUNK)
-                .zip(v.par_chunks_mut(KICK_CHUNK))
-                .zip(omega.par_chunks_mut(KICK_CHUNK))
-                .zip(force.par_chunks_mut(KICK_CHUNK))
-                .zip(torque.par_chunks_mut(KICK_CHUNK))
-                .zip(bodies.par_chunks_mut(KICK_CHUNK))
+            Some(team) => team.for_each_part(&mut parts, fused),
+            None => parts
+                .par_iter_mut()
                 .enumerate()
-                .map(|(chunk, (((((s, v), omega), f), t), r))| {
-                    fused(chunk * KICK_CHUNK, &mut (s, v, omega, f, t, r))
-                })
-                .reduce(|| (0.0, None), worst_drift),
+                .for_each(|(chunk, part)| fused(chunk, part)),
         }
+        parts
+            .into_iter()
+            .map(|(_, out)| out)
+            .fold((0.0, None), worst_drift)
     }
 
     fn check_kinetic_jump(&mut self, state: &SimState) -> SimResult<()> {
@@ -709,12 +709,37 @@ type DriftParts<'a> = (
     &'a mut [Body],
 );
 
-/// A range of disks in the force combination: velocities, spins, net forces and torques.
-type CombineParts<'a> = (&'a mut [Vec2], &'a mut [f64], &'a mut [Vec2], &'a mut [f64]);
+/// The force buffers' entries of a range of disks, one slice per block.
+type BufferParts<'a> = [&'a mut [Accumulated]; FORCE_BLOCKS];
 
-/// A range of disks in the fused pass: positions, velocities, spins, net forces, torques,
-/// bodies.
+/// Cuts the force buffers (`FORCE_BLOCKS` blocks of `n` entries) into the [`KICK_CHUNK`]
+/// ranges of disks: range `k` gets entries `k * KICK_CHUNK..` of every block.
+fn buffer_parts(acc: &mut [Accumulated], n: usize) -> Vec<BufferParts<'_>> {
+    let mut blocks: Vec<std::slice::ChunksMut<'_, Accumulated>> = acc
+        .chunks_mut(n.max(1))
+        .map(|b| b.chunks_mut(KICK_CHUNK))
+        .collect();
+    (0..n.div_ceil(KICK_CHUNK))
+        .map(|_| {
+            std::array::from_fn(|b| blocks.get_mut(b).and_then(|c| c.next()).unwrap_or_default())
+        })
+        .collect()
+}
+
+/// A range of disks in the force combination: force buffers, velocities, spins, net forces
+/// and torques.
+type CombineParts<'a> = (
+    BufferParts<'a>,
+    &'a mut [Vec2],
+    &'a mut [f64],
+    &'a mut [Vec2],
+    &'a mut [f64],
+);
+
+/// A range of disks in the fused pass: force buffers, positions, velocities, spins, net
+/// forces, torques, bodies.
 type FusedParts<'a> = (
+    BufferParts<'a>,
     &'a mut [Vec2],
     &'a mut [Vec2],
     &'a mut [f64],
@@ -812,29 +837,30 @@ fn worst_drift(a: (f64, Option<usize>), b: (f64, Option<usize>)) -> (f64, Option
 
 /// What every disk of the force combination reads besides its own state.
 struct CombineInputs<'a> {
-    acc: &'a [Accumulated],
     recip: &'a [[f64; 2]],
     radius: &'a [f64],
-    n: usize,
     kick: Option<(f64, Mat2)>,
 }
 
 impl CombineInputs<'_> {
-    /// Net force and torque of disk `p` from the blocks' buffers (added in block order) and,
-    /// with a kick `(dt, M)`, its second half kick `v' <- M (v' + dt/2 F/m)`,
-    /// `omega += dt/2 T/I`.
+    /// Net force and torque of disk `p` (entry `k` of its range's buffers `acc`) from the
+    /// blocks' buffers, added in block order and left at zero for the next pass, and, with a
+    /// kick `(dt, M)`, its second half kick `v' <- M (v' + dt/2 F/m)`, `omega += dt/2 T/I`.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn combine_and_kick(
         &self,
         p: usize,
+        k: usize,
+        acc: &mut BufferParts<'_>,
         v: &mut Vec2,
         omega: &mut f64,
         force: &mut Vec2,
         torque: &mut f64,
     ) {
-        let mut sum = self.acc[p];
-        for b in 1..FORCE_BLOCKS {
-            let a = self.acc[b * self.n + p];
+        let mut sum = std::mem::take(&mut acc[0][k]);
+        for block in acc.iter_mut().skip(1) {
+            let a = std::mem::take(&mut block[k]);
             sum.force += a.force;
             sum.ft_sum += a.ft_sum;
         }

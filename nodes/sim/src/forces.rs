@@ -396,6 +396,26 @@ pub fn contact_forces_accumulate_with(
     ftan: &mut [f64],
     acc: &mut [Accumulated],
 ) -> WorstOverlap {
+    acc.fill(Accumulated::default());
+    contact_forces_add_with(which, inp, particles, pairs, ut, fnorm, ftan, acc)
+}
+
+/// [`contact_forces_accumulate_with`] without zeroing `acc` first: the sums of the pairs are
+/// added onto its entries, which the caller keeps at zero between passes. The engine zeroes
+/// each entry where it reads it (the force combination, on the thread that owns the disk), so
+/// a pass writes no entry it does not add to: with two threads, zeroing whole buffers made
+/// every buffer line migrate between the cores' caches in every step.
+#[allow(clippy::too_many_arguments)]
+pub fn contact_forces_add_with(
+    which: PairLoop,
+    inp: &ForceInputs<'_>,
+    particles: &Particles,
+    pairs: &[Pair],
+    ut: &mut [f64],
+    fnorm: &mut [f64],
+    ftan: &mut [f64],
+    acc: &mut [Accumulated],
+) -> WorstOverlap {
     let frictional = inp.law.mu > 0.0;
     if !frictional {
         clear_history(ut);
@@ -445,7 +465,6 @@ fn accumulate(
     acc: &mut [Accumulated],
 ) -> WorstOverlap {
     let kernel = Kernel::new(inp, particles);
-    acc.iter_mut().for_each(|a| *a = Accumulated::default());
     let mut worst = WorstOverlap::default();
     for (k, ((&p, ut), (fnorm, ftan))) in pairs
         .iter()
@@ -485,7 +504,6 @@ fn accumulate_frictionless<const DAMPED: bool>(
     acc: &mut [Accumulated],
 ) -> WorstOverlap {
     let kernel = Kernel::new(inp, particles);
-    acc.iter_mut().for_each(|a| *a = Accumulated::default());
     let mut worst = WorstOverlap::default();
     for (k, (&p, (fnorm, ftan))) in pairs
         .iter()

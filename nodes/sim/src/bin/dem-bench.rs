@@ -21,6 +21,11 @@
 //! `--pair-loop scalar|avx2` picks the implementation of the pair loop that
 //! `--forces-only` times (default: the fastest the CPU runs; all give the same bits).
 //!
+//! `--paired-blocks K` times `--threads` threads against 1 thread in one process, alternating
+//! blocks of K steps between two copies of the state, so that a shared machine's slow and fast
+//! phases hit both alike; it prints the speed-up and fails if the copies end with different
+//! bits.
+//!
 //! `--calibrate-parallel` instead times a trivially parallel compute loop (a sum of square
 //! roots) on 1 thread and on `--threads` threads (all cores if `--threads 1`) and prints the
 //! speed-up, the ceiling against which the engine's own parallel speed-up can be judged.
@@ -48,6 +53,12 @@ struct Args {
     /// passes are then fused across steps); 1: every step is one `Engine::step` call.
     #[arg(long, default_value_t = 1)]
     run_steps: u64,
+    /// Time --threads threads against 1 thread in the same process, alternating blocks of this
+    /// many steps between two copies of the state (0: off). Slow and fast phases of a shared
+    /// machine then hit both alike; prints the speed-up and checks that both copies end with
+    /// the same bits.
+    #[arg(long, default_value_t = 0)]
+    paired_blocks: u64,
     /// Untimed warm-up steps before the timed ones.
     #[arg(long, default_value_t = 100)]
     warmup: u64,
@@ -100,6 +111,83 @@ struct Args {
     /// Elements of the --calibrate-parallel loop.
     #[arg(long, default_value_t = 100_000_000)]
     calibrate_elements: u64,
+}
+
+/// `--paired-blocks`: --threads threads (team or pool) against 1 thread, alternating.
+fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
+    ensure!(
+        args.threads > 1,
+        "--paired-blocks needs --threads 2 or more"
+    );
+    ensure!(
+        !args.forces_only,
+        "--paired-blocks times whole steps, not --forces-only"
+    );
+    let n = many.particles.len();
+    let mut one = many.clone();
+    let (pool_n, pool_1) = (pool(args.threads)?, pool(1)?);
+    let (mut engine_n, mut engine_1) = (Engine::new(), Engine::new());
+    if args.parallel == "team" {
+        engine_n.use_team(args.threads)?;
+    }
+    let run = |pool: &rayon::ThreadPool, e: &mut Engine, s: &mut SimState, steps: u64| {
+        pool.install(|| -> Result<f64> {
+            let start = Instant::now();
+            let mut left = steps;
+            while left > 0 {
+                let k = left.min(args.run_steps.max(1));
+                if k == 1 {
+                    e.step(s, l)?;
+                } else {
+                    e.run(s, l, k)?;
+                }
+                left -= k;
+            }
+            Ok(start.elapsed().as_secs_f64())
+        })
+    };
+    run(&pool_n, &mut engine_n, &mut many, args.warmup)?;
+    run(&pool_1, &mut engine_1, &mut one, args.warmup)?;
+    let (mut t_n, mut t_1) = (0.0, 0.0);
+    let mut done = 0;
+    while done < args.steps {
+        let k = (args.steps - done).min(args.paired_blocks);
+        t_n += run(&pool_n, &mut engine_n, &mut many, k)?;
+        t_1 += run(&pool_1, &mut engine_1, &mut one, k)?;
+        done += k;
+    }
+    let (digest_n, digest_1) = (
+        dem_sim::checkpoint::digest(&many),
+        dem_sim::checkpoint::digest(&one),
+    );
+    ensure!(
+        digest_n == digest_1,
+        "{} threads and 1 thread ended with different states ({digest_n} against {digest_1})",
+        args.threads
+    );
+    let work = n as f64 * args.steps as f64;
+    eprintln!(
+        "{} steps x {n} disks, alternating blocks of {}: {} threads ({}) {:.4e}, 1 thread {:.4e} particle-steps/s, speed-up {:.3}",
+        args.steps,
+        args.paired_blocks,
+        args.threads,
+        args.parallel,
+        work / t_n,
+        work / t_1,
+        t_1 / t_n
+    );
+    println!(
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{},\"digest\":\"{digest_n}\"}}",
+        args.steps,
+        args.threads,
+        args.parallel,
+        args.paired_blocks,
+        args.run_steps.max(1),
+        num(work / t_n),
+        num(work / t_1),
+        num(t_1 / t_n)
+    );
+    Ok(())
 }
 
 /// The `--pair-loop` names.
@@ -209,6 +297,9 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
     } else {
         Mat2::zeros()
     };
+    if args.paired_blocks > 0 {
+        return paired(args, state, &l);
+    }
     let pool = pool(args.threads)?;
     let mut engine = Engine::new();
     if args.parallel == "team" {

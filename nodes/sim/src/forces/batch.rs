@@ -48,7 +48,7 @@ pub(super) fn add_pair<const FRICTIONAL: bool>(
 
 /// The pass of [`super::contact_forces_accumulate`] in batches. `batch(b, acc)` evaluates the
 /// [`LANES`] pairs of `b`, writes their contact state, adds their forces to `acc` in pair
-/// order and returns their overlap ratios. Zeroes `acc` first, and returns the worst overlap
+/// order and returns their overlap ratios. Adds onto `acc` (the caller zeroes it), and returns the worst overlap
 /// (first pair of the largest ratio). The pairs beyond the last full batch go through the
 /// scalar kernel.
 #[inline(always)]
@@ -58,7 +58,6 @@ fn pass<const FRICTIONAL: bool, const DAMPED: bool>(
     acc: &mut [Accumulated],
     mut batch: impl FnMut(PairState<'_>, &mut [Accumulated]) -> [f64; LANES],
 ) -> WorstOverlap {
-    acc.fill(Accumulated::default());
     let PairState {
         pairs,
         mut ut,
