@@ -315,25 +315,13 @@ impl Engine {
             .zip(neighbors.fnorm.chunks_mut(block))
             .zip(neighbors.ftan.chunks_mut(block))
             .map(|((((acc, pairs), ut), fnorm), ftan)| (acc, pairs, ut, fnorm, ftan));
-        let worst = match &self.team {
-            Some(team) => {
-                let mut parts: Vec<(BlockParts<'_>, WorstOverlap)> =
-                    blocks.map(|p| (p, WorstOverlap::default())).collect();
-                team.for_each_part(&mut parts, |b, (p, w)| *w = block_forces(b, p));
-                parts
-                    .into_iter()
-                    .map(|(_, w)| w)
-                    .fold(WorstOverlap::default(), crate::forces::worse)
-            }
-            None => {
-                let mut parts: Vec<BlockParts<'_>> = blocks.collect();
-                parts
-                    .par_iter_mut()
-                    .enumerate()
-                    .map(|(b, p)| block_forces(b, p))
-                    .reduce(WorstOverlap::default, crate::forces::worse)
-            }
-        };
+        let mut parts: Vec<(BlockParts<'_>, WorstOverlap)> =
+            blocks.map(|p| (p, WorstOverlap::default())).collect();
+        for_each_part(&self.team, &mut parts, |b, (p, w)| *w = block_forces(b, p));
+        let worst = parts
+            .into_iter()
+            .map(|(_, w)| w)
+            .fold(WorstOverlap::default(), crate::forces::worse);
         if worst.ratio.is_nan() || worst.ratio > self.limits.max_overlap {
             // no combination follows: restore the zero buffers of the next pass
             self.acc.fill(Accumulated::default());
@@ -391,13 +379,7 @@ impl Engine {
                 );
             }
         };
-        match &self.team {
-            Some(team) => team.for_each_part(&mut parts, range),
-            None => parts
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(chunk, part)| range(chunk, part)),
-        }
+        for_each_part(&self.team, &mut parts, range);
     }
 
     /// Advances `state` by one step under the velocity gradient `l` (1/time, compression
@@ -522,20 +504,19 @@ impl Engine {
             torque,
             ..
         } = &mut state.particles;
-        let shared = DriftInputs {
-            recip: &self.reciprocals,
-            s_build: &state.neighbors.s_build,
-            l: *l,
-            h1: cell.h1,
-            h_mid_inv: cell.h_mid_inv,
-            dt: state.dt,
-        };
+        let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
         let (force, torque): (&[Vec2], &[f64]) = (force, torque);
-        let bodies = &mut self.bodies;
-        let drift = |base: usize, (s, v, omega, r): &mut DriftParts<'_>| {
-            let mut out = (0.0, None);
+        let mut parts: Vec<(DriftParts<'_>, (f64, Option<usize>))> = s
+            .chunks_mut(KICK_CHUNK)
+            .zip(v.chunks_mut(KICK_CHUNK))
+            .zip(omega.chunks_mut(KICK_CHUNK))
+            .zip(self.bodies.chunks_mut(KICK_CHUNK))
+            .map(|(((s, v), omega), r)| ((s, v, omega, r), (0.0, None)))
+            .collect();
+        for_each_part(&self.team, &mut parts, |chunk, ((s, v, omega, r), out)| {
+            *out = (0.0, None);
             for k in 0..s.len() {
-                let p = base + k;
+                let p = chunk * KICK_CHUNK + k;
                 let d2 = shared.kick_and_drift(
                     p,
                     force[p],
@@ -545,36 +526,13 @@ impl Engine {
                     &mut omega[k],
                     &mut r[k],
                 );
-                note_drift(&mut out, p, d2, omega[k]);
+                note_drift(out, p, d2, omega[k]);
             }
-            out
-        };
-        match &self.team {
-            Some(team) => {
-                let mut parts: Vec<(DriftParts<'_>, (f64, Option<usize>))> = s
-                    .chunks_mut(KICK_CHUNK)
-                    .zip(v.chunks_mut(KICK_CHUNK))
-                    .zip(omega.chunks_mut(KICK_CHUNK))
-                    .zip(bodies.chunks_mut(KICK_CHUNK))
-                    .map(|(((s, v), omega), r)| ((s, v, omega, r), (0.0, None)))
-                    .collect();
-                team.for_each_part(&mut parts, |k, (p, out)| *out = drift(k * KICK_CHUNK, p));
-                parts
-                    .into_iter()
-                    .map(|(_, out)| out)
-                    .fold((0.0, None), worst_drift)
-            }
-            None => s
-                .par_chunks_mut(KICK_CHUNK)
-                .zip(v.par_chunks_mut(KICK_CHUNK))
-                .zip(omega.par_chunks_mut(KICK_CHUNK))
-                .zip(bodies.par_chunks_mut(KICK_CHUNK))
-                .enumerate()
-                .map(|(chunk, (((s, v), omega), r))| {
-                    drift(chunk * KICK_CHUNK, &mut (s, v, omega, r))
-                })
-                .reduce(|| (0.0, None), worst_drift),
-        }
+        });
+        parts
+            .into_iter()
+            .map(|(_, out)| out)
+            .fold((0.0, None), worst_drift)
     }
 
     /// Stage 4 of one step and stage 1 of the next (the cell already advanced to `cell`) in
@@ -601,14 +559,7 @@ impl Engine {
             radius,
             kick: Some(kick),
         };
-        let shared = DriftInputs {
-            recip: &self.reciprocals,
-            s_build: &state.neighbors.s_build,
-            l: *l,
-            h1: cell.h1,
-            h_mid_inv: cell.h_mid_inv,
-            dt: state.dt,
-        };
+        let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
         let mut parts: Vec<(FusedParts<'_>, (f64, Option<usize>))> =
             buffer_parts(&mut self.acc, radius.len())
                 .into_iter()
@@ -651,13 +602,7 @@ impl Engine {
                 note_drift(out, p, d2, omega[k]);
             }
         };
-        match &self.team {
-            Some(team) => team.for_each_part(&mut parts, fused),
-            None => parts
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(chunk, part)| fused(chunk, part)),
-        }
+        for_each_part(&self.team, &mut parts, fused);
         parts
             .into_iter()
             .map(|(_, out)| out)
@@ -708,6 +653,22 @@ type DriftParts<'a> = (
     &'a mut [f64],
     &'a mut [Body],
 );
+
+/// Runs `work(k, &mut parts[k])` for every part, on the engine's team if it has one, else on
+/// the current rayon pool.
+fn for_each_part<P: Send>(
+    team: &Option<Arc<Team>>,
+    parts: &mut [P],
+    work: impl Fn(usize, &mut P) + Sync,
+) {
+    match team {
+        Some(team) => team.for_each_part(parts, work),
+        None => parts
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(k, part)| work(k, part)),
+    }
+}
 
 /// The force buffers' entries of a range of disks, one slice per block.
 type BufferParts<'a> = [&'a mut [Accumulated]; FORCE_BLOCKS];
@@ -786,7 +747,25 @@ struct DriftInputs<'a> {
     dt: f64,
 }
 
-impl DriftInputs<'_> {
+impl<'a> DriftInputs<'a> {
+    /// The inputs of a step under `l` whose cell advanced to `cell`.
+    fn new(
+        recip: &'a [[f64; 2]],
+        neighbors: &'a NeighborList,
+        l: &Mat2,
+        cell: CellStep,
+        dt: f64,
+    ) -> Self {
+        DriftInputs {
+            recip,
+            s_build: &neighbors.s_build,
+            l: *l,
+            h1: cell.h1,
+            h_mid_inv: cell.h_mid_inv,
+            dt,
+        }
+    }
+
     /// First half kick, drift and body refresh of disk `p` (net force `f`, torque `t`).
     /// Returns its squared displacement since the neighbour list was built.
     #[inline(always)]
