@@ -186,6 +186,28 @@ impl Engine {
         Ok(())
     }
 
+    /// [`Engine::use_team`] with the team's threads bound to cores ([`Team::pinned`]): member
+    /// `t` to core `t mod cores`, and the thread that steps the engine to the first core from
+    /// its first step on (it stays bound). For a process that has the machine to itself.
+    pub fn use_pinned_team(&mut self, threads: usize) -> SimResult<()> {
+        self.team = if threads > 1 {
+            Some(Arc::new(Team::pinned(threads).map_err(|e| {
+                SimError::Io {
+                    context: format!("starting the engine's pinned team of {threads} threads"),
+                    source: e,
+                }
+            })?))
+        } else {
+            None
+        };
+        Ok(())
+    }
+
+    /// The engine's team, if its passes run on one.
+    pub fn team(&self) -> Option<&Team> {
+        self.team.as_deref()
+    }
+
     /// Threads of the step's passes: the team's size, or 0 when the passes use the rayon pool.
     pub fn team_threads(&self) -> usize {
         self.team.as_ref().map_or(0, |t| t.size())

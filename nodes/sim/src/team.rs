@@ -17,8 +17,12 @@
 //! changes what the part computes, so results do not depend on the team size. A member that
 //! found no work for [`SPIN`] spins, then yields for [`YIELD`], then sleeps until the next job:
 //! an idle team costs no CPU.
+//!
+//! A team made with [`Team::pinned`] binds thread `t` to core `t mod cores` (the leader, the
+//! thread that calls [`Team::for_each_part`], to the first core, from its first job on), so
+//! that the operating system never moves a thread, and the cache it warmed, to the other core.
 
-use std::cell::UnsafeCell;
+use std::cell::{Cell, UnsafeCell};
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
@@ -72,6 +76,22 @@ pub struct Team {
     /// Held while a job runs: a second caller (an engine clone on another thread) runs its job
     /// alone instead of interleaving with the first.
     busy: Mutex<()>,
+    /// The core the leader binds itself to, for a pinned team.
+    leader_core: Option<core_affinity::CoreId>,
+    /// Threads whose binding the operating system refused (they run unbound).
+    unbound: Arc<AtomicUsize>,
+}
+
+thread_local! {
+    /// The core a pinned team last tried to bind this thread to (bound or refused), if any.
+    static BOUND_TO: Cell<Option<usize>> = const { Cell::new(None) };
+}
+
+/// Binds the calling thread to `core`; false if the operating system refused (not tried
+/// again for this thread and core).
+fn bind(core: core_affinity::CoreId) -> bool {
+    BOUND_TO.with(|b| b.set(Some(core.id)));
+    core_affinity::set_for_current(core)
 }
 
 impl std::fmt::Debug for Team {
@@ -83,6 +103,22 @@ impl std::fmt::Debug for Team {
 impl Team {
     /// A team of `size` threads (at least 1): `size - 1` new threads plus the caller.
     pub fn new(size: usize) -> std::io::Result<Self> {
+        Self::start(size, None)
+    }
+
+    /// A team of `size` threads bound to cores: member `t` to core `t mod cores`, the leader
+    /// (whichever thread calls [`Team::for_each_part`]) to the first core when it leads its
+    /// first job; it stays bound afterwards. An error if the cores cannot be listed; a thread
+    /// whose binding is refused runs unbound ([`Team::unbound_threads`]).
+    pub fn pinned(size: usize) -> std::io::Result<Self> {
+        let cores = core_affinity::get_core_ids()
+            .filter(|c| !c.is_empty())
+            .ok_or_else(|| std::io::Error::other("the cores of this machine cannot be listed"))?;
+        Self::start(size, Some(cores))
+    }
+
+    fn start(size: usize, cores: Option<Vec<core_affinity::CoreId>>) -> std::io::Result<Self> {
+        let unbound = Arc::new(AtomicUsize::new(0));
         let shared = Arc::new(Shared {
             epoch: AtomicU64::new(0),
             state: AtomicU64::new(CLOSED),
@@ -96,17 +132,39 @@ impl Team {
         let mut members = Vec::new();
         for index in 1..size.max(1) {
             let shared = Arc::clone(&shared);
+            let core = cores.as_ref().map(|c| c[index % c.len()]);
+            let unbound = Arc::clone(&unbound);
             members.push(
                 std::thread::Builder::new()
                     .name(format!("dem-team-{index}"))
-                    .spawn(move || member(&shared, index))?,
+                    .spawn(move || {
+                        if let Some(core) = core
+                            && !bind(core)
+                        {
+                            unbound.fetch_add(1, Ordering::Relaxed);
+                        }
+                        member(&shared, index)
+                    })?,
             );
         }
         Ok(Team {
             shared,
             members,
             busy: Mutex::new(()),
+            leader_core: cores.map(|c| c[0]),
+            unbound,
         })
+    }
+
+    /// Whether the team binds its threads to cores ([`Team::pinned`]).
+    pub fn is_pinned(&self) -> bool {
+        self.leader_core.is_some()
+    }
+
+    /// Threads of a pinned team that the operating system refused to bind (so far: the
+    /// leader is bound at its first job).
+    pub fn unbound_threads(&self) -> usize {
+        self.unbound.load(Ordering::Relaxed)
     }
 
     /// Number of threads, the caller included.
@@ -148,6 +206,12 @@ impl Team {
 
     /// Publishes `job`, works on it, closes it and waits for the members still on it.
     fn lead(&self, job: &(dyn Fn(usize) + Sync)) {
+        if let Some(core) = self.leader_core
+            && BOUND_TO.with(|b| b.get()) != Some(core.id)
+            && !bind(core)
+        {
+            self.unbound.fetch_add(1, Ordering::Relaxed);
+        }
         let s = &*self.shared;
         // SAFETY: only the lifetime is erased. Members call the job only after joining it
         // (`state` not CLOSED) and leave before this function returns, which it does (even
@@ -272,6 +336,48 @@ mod tests {
                     assert_eq!(p.1, (k * round) as u64 + 1, "size {size} round {round}");
                 }
             }
+        }
+    }
+
+    /// The cores the calling thread may run on, as Linux lists them (`0-1`, `1`).
+    fn allowed_cores() -> Option<String> {
+        let status = std::fs::read_to_string("/proc/thread-self/status").ok()?;
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .map(|v| v.trim().to_string())
+    }
+
+    #[test]
+    fn a_pinned_team_binds_every_thread_to_its_core() {
+        let Some(cores) = core_affinity::get_core_ids() else {
+            return; // a platform that cannot list cores cannot pin either
+        };
+        let team = Team::pinned(2).expect("spawning the team");
+        let mut seen = Vec::new();
+        for _ in 0..2000 {
+            let mut parts: Vec<Option<(String, Option<String>)>> = vec![None; 8];
+            team.for_each_part(&mut parts, |_, p| {
+                let name = std::thread::current().name().unwrap_or("").to_string();
+                *p = Some((name, allowed_cores()));
+            });
+            seen.extend(parts.into_iter().flatten());
+            if seen.iter().any(|(n, _)| n == "dem-team-1") {
+                break;
+            }
+        }
+        assert!(team.is_pinned());
+        if team.unbound_threads() > 0 || allowed_cores().is_none() {
+            return; // binding refused here (e.g. a restricted cpuset): nothing to check
+        }
+        assert!(
+            seen.iter().any(|(n, _)| n == "dem-team-1"),
+            "the member never joined a job"
+        );
+        for (name, allowed) in &seen {
+            let t = if name == "dem-team-1" { 1 } else { 0 };
+            let want = cores[t % cores.len()].id.to_string();
+            assert_eq!(allowed.as_deref(), Some(want.as_str()), "thread {name:?}");
         }
     }
 

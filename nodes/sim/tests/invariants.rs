@@ -178,10 +178,16 @@ fn a_fused_run_gives_the_bits_of_single_steps() {
     for _ in 0..600 {
         e.step(&mut stepped, &l).unwrap();
     }
-    for team in [1, 2] {
+    for (team, pinned) in [(1, false), (2, false), (2, true)] {
         let mut fused = deforming_lab().sim;
         let mut e = engine();
-        e.use_team(team).unwrap();
+        if pinned {
+            // bound to cores or, where the system refuses, unbound: the same bits either way
+            e.use_pinned_team(team).unwrap();
+            assert!(e.team().is_some_and(|t| t.is_pinned()));
+        } else {
+            e.use_team(team).unwrap();
+        }
         for k in [1, 20, 19, 2, 7, 14, 137, 400] {
             e.run(&mut fused, &l, k).unwrap();
         }
@@ -194,7 +200,7 @@ fn a_fused_run_gives_the_bits_of_single_steps() {
         assert_eq!(
             checkpoint::digest(&fused),
             checkpoint::digest(&stepped),
-            "team of {team}"
+            "team of {team}, pinned {pinned}"
         );
     }
 }

@@ -84,6 +84,11 @@ struct Args {
     /// (the pool itself). Same bits either way.
     #[arg(long, default_value = "team", value_parser = ["team", "rayon"])]
     parallel: String,
+    /// With `--parallel team` and several threads: bind the team's threads to cores, member
+    /// `t` to core `t mod cores` and the node's own thread to the first (for a node that has
+    /// the machine to itself; two workers on one machine should not both pin). Same bits.
+    #[arg(long)]
+    pin_threads: bool,
     /// Stop when the process that started this one exits (supervisors that may be killed).
     #[arg(long)]
     exit_with_parent: bool,
@@ -142,6 +147,8 @@ struct Stage {
     current_job: Option<u64>,
     /// `--parallel`: how the engine of a loaded lab uses the pool's threads.
     parallel: String,
+    /// `--pin-threads`: whether that team is bound to cores.
+    pin_threads: bool,
 }
 
 /// How a run of periods ended.
@@ -357,15 +364,24 @@ fn main() -> Result<()> {
 
 /// Gives `lab`'s engine a thread team of the pool's size with `--parallel team` and more than
 /// one thread.
-fn use_threads(lab: &mut Lab, parallel: &str) -> Result<()> {
+fn use_threads(lab: &mut Lab, parallel: &str, pin: bool) -> Result<()> {
+    if pin && parallel != "team" {
+        bail!("--pin-threads binds the threads of a team: it needs --parallel team");
+    }
     let threads = if parallel == "team" {
         rayon::current_num_threads()
     } else {
         1
     };
-    lab.engine_mut()
-        .use_team(threads)
-        .context("--parallel team")
+    if pin {
+        lab.engine_mut()
+            .use_pinned_team(threads)
+            .context("--parallel team --pin-threads")
+    } else {
+        lab.engine_mut()
+            .use_team(threads)
+            .context("--parallel team")
+    }
 }
 
 /// The node, on a thread of the engine's pool.
@@ -378,7 +394,7 @@ fn node(args: Args) -> Result<()> {
         None => None,
     };
     if let Some(l) = lab.as_mut() {
-        use_threads(l, &args.parallel)?;
+        use_threads(l, &args.parallel, args.pin_threads)?;
     }
     if let (Some(t), Some(l)) = (&args.targets, lab.as_mut()) {
         l.targets = dem_bus::convert::parse_targets(t).context("--targets")?;
@@ -464,6 +480,7 @@ fn node(args: Args) -> Result<()> {
         setpoints: dem_bus::setpoint::Setpoints::new(&state_node, &args.run)?,
         own_events,
         parallel: args.parallel.clone(),
+        pin_threads: args.pin_threads,
     };
     if args.snapshot_every > 0 {
         // sized for the checkpoint if there is one; the slices grow by powers of two
@@ -707,7 +724,7 @@ fn run_job(
     match job {
         Job::LoadCheckpoint { path } => {
             let mut new: Lab = checkpoint::load(&path, LAB_CHECKPOINT)?;
-            use_threads(&mut new, &stage.parallel)?;
+            use_threads(&mut new, &stage.parallel, stage.pin_threads)?;
             stage.adopt(&mut new)?;
             let detail = serde_json::json!({
                 "path": path,

@@ -26,6 +26,11 @@
 //! phases hit both alike; it prints the speed-up and fails if the copies end with different
 //! bits.
 //!
+//! `--independent-blocks K` runs `--threads` independent 1-thread engines at once in one
+//! process (each its own thread and copy of the state) against one of them alone, in
+//! alternating blocks of K steps: the speed-up they reach shares nothing and never waits, the
+//! ceiling of a `--threads` engine on this machine for the engine's own mix of work.
+//!
 //! `--calibrate-parallel` instead times a trivially parallel compute loop (a sum of square
 //! roots) on 1 thread and on `--threads` threads (all cores if `--threads 1`) and prints the
 //! speed-up, the ceiling against which the engine's own parallel speed-up can be judged.
@@ -70,6 +75,10 @@ struct Args {
     /// spinning between the passes, `Engine::use_team`) or `rayon` (the pool).
     #[arg(long, default_value = "team", value_parser = ["team", "rayon"])]
     parallel: String,
+    /// With `--parallel team`: bind the team's threads to cores (`Engine::use_pinned_team`;
+    /// member `t` to core `t mod cores`, the stepping thread to the first core).
+    #[arg(long)]
+    pin: bool,
     /// Tile the packing K x K periodically (N -> K^2 N).
     #[arg(long, default_value_t = 1)]
     replicate: usize,
@@ -105,12 +114,34 @@ struct Args {
     /// default: the fastest the CPU runs.
     #[arg(long, value_parser = parse_pair_loop)]
     pair_loop: Option<PairLoop>,
+    /// Time --threads independent 1-thread engines running at once, each on its own thread
+    /// and copy of the state, against one of them alone, alternating blocks of this many
+    /// steps (0: off): the in-process ceiling of a 2-thread engine on this machine (nothing
+    /// shared, no synchronisation).
+    #[arg(long, default_value_t = 0)]
+    independent_blocks: u64,
     /// Instead of the engine, time a trivially parallel loop on 1 and on --threads threads.
     #[arg(long)]
     calibrate_parallel: bool,
     /// Elements of the --calibrate-parallel loop.
     #[arg(long, default_value_t = 100_000_000)]
     calibrate_elements: u64,
+}
+
+/// Gives `engine` the team of `--parallel team` (bound to cores with `--pin`).
+fn give_team(args: &Args, engine: &mut Engine) -> Result<()> {
+    ensure!(
+        !args.pin || args.parallel == "team",
+        "--pin binds the threads of a team: it needs --parallel team"
+    );
+    if args.parallel == "team" {
+        if args.pin {
+            engine.use_pinned_team(args.threads)?;
+        } else {
+            engine.use_team(args.threads)?;
+        }
+    }
+    Ok(())
 }
 
 /// `--paired-blocks`: --threads threads (team or pool) against 1 thread, alternating.
@@ -127,9 +158,7 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
     let mut one = many.clone();
     let (pool_n, pool_1) = (pool(args.threads)?, pool(1)?);
     let (mut engine_n, mut engine_1) = (Engine::new(), Engine::new());
-    if args.parallel == "team" {
-        engine_n.use_team(args.threads)?;
-    }
+    give_team(args, &mut engine_n)?;
     let run = |pool: &rayon::ThreadPool, e: &mut Engine, s: &mut SimState, steps: u64| {
         pool.install(|| -> Result<f64> {
             let start = Instant::now();
@@ -177,15 +206,125 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
         t_1 / t_n
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{},\"digest\":\"{digest_n}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{},\"digest\":\"{digest_n}\"}}",
         args.steps,
         args.threads,
         args.parallel,
+        args.pin,
+        engine_n.team().map_or(0, |t| t.unbound_threads()),
         args.paired_blocks,
         args.run_steps.max(1),
         num(work / t_n),
         num(work / t_1),
         num(t_1 / t_n)
+    );
+    Ok(())
+}
+
+/// Steps `state` by `steps` with `engine` in control periods of `--run-steps`; returns seconds.
+fn timed_run(args: &Args, e: &mut Engine, s: &mut SimState, l: &Mat2, steps: u64) -> Result<f64> {
+    let start = Instant::now();
+    let mut left = steps;
+    while left > 0 {
+        let k = left.min(args.run_steps.max(1));
+        e.run(s, l, k)?;
+        left -= k;
+    }
+    Ok(start.elapsed().as_secs_f64())
+}
+
+/// `--independent-blocks`: --threads independent 1-thread engines at once against one alone.
+/// The threads take turns at running a block alone while the others wait, then all run a
+/// block together. Prints
+/// the combined speed-up `sum_t T_alone / T_t` (what perfectly balanced threads could reach)
+/// and the lock-step one `N T_alone / T_slowest` (what an even, static split reaches).
+fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
+    let threads = args.threads;
+    ensure!(
+        threads > 1,
+        "--independent-blocks needs --threads 2 or more"
+    );
+    ensure!(
+        !args.forces_only && args.paired_blocks == 0,
+        "--independent-blocks times whole steps on its own: not with --forces-only or --paired-blocks"
+    );
+    let n = state.particles.len();
+    let blocks = args.steps.div_ceil(args.independent_blocks);
+    let barrier = std::sync::Barrier::new(threads);
+    // per thread: (steps and seconds alone, seconds together, per-block together times)
+    type Times = ((u64, f64), f64, Vec<f64>);
+    let results: Vec<Result<Times>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|t| {
+                let (barrier, mut s) = (&barrier, state.clone());
+                scope.spawn(move || -> Result<Times> {
+                    let own = pool(1)?;
+                    own.install(|| {
+                        let mut e = Engine::new();
+                        timed_run(args, &mut e, &mut s, l, args.warmup)?;
+                        let (mut alone, mut together) = ((0, 0.0), 0.0);
+                        let mut per_block = Vec::new();
+                        for b in 0..blocks {
+                            let k = (args.steps - b * args.independent_blocks)
+                                .min(args.independent_blocks);
+                            barrier.wait();
+                            // the threads take turns at the block alone: every core's speed
+                            // enters the 1-thread reference
+                            if t as u64 == b % threads as u64 {
+                                alone.0 += k;
+                                alone.1 += timed_run(args, &mut e, &mut s, l, k)?;
+                            }
+                            barrier.wait();
+                            let dt = timed_run(args, &mut e, &mut s, l, k)?;
+                            together += dt;
+                            per_block.push(dt);
+                        }
+                        Ok((alone, together, per_block))
+                    })
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| bail!("an engine thread panicked"))
+            })
+            .collect()
+    });
+    let results = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let (alone_steps, alone_seconds) = results
+        .iter()
+        .fold((0, 0.0), |a, r| (a.0 + r.0.0, a.1 + r.0.1));
+    // seconds one engine alone takes for --steps steps
+    let alone = alone_seconds * args.steps as f64 / alone_steps.max(1) as f64;
+    let combined: f64 = results.iter().map(|r| alone / r.1).sum();
+    let slowest: f64 = (0..blocks as usize)
+        .map(|b| results.iter().map(|r| r.2[b]).fold(0.0, f64::max))
+        .sum();
+    let lockstep = threads as f64 * alone / slowest;
+    let work = n as f64 * args.steps as f64;
+    let rates: Vec<f64> = results.iter().map(|r| work / r.1).collect();
+    eprintln!(
+        "{} steps x {n} disks, blocks of {}: 1 engine alone {:.4e} particle-steps/s; {threads} at once {}; combined speed-up {combined:.3}, lock-step {lockstep:.3}",
+        args.steps,
+        args.independent_blocks,
+        work / alone,
+        rates
+            .iter()
+            .map(|r| format!("{r:.4e}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    println!(
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{threads},\"independent_blocks\":{},\"run_steps\":{},\"alone_particle_steps_per_s\":{},\"together_particle_steps_per_s\":[{}],\"combined_speedup\":{},\"lockstep_speedup\":{}}}",
+        args.steps,
+        args.independent_blocks,
+        args.run_steps.max(1),
+        num(work / alone),
+        rates.iter().map(|r| num(*r)).collect::<Vec<_>>().join(","),
+        num(combined),
+        num(lockstep)
     );
     Ok(())
 }
@@ -300,11 +439,12 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
     if args.paired_blocks > 0 {
         return paired(args, state, &l);
     }
+    if args.independent_blocks > 0 {
+        return independent(args, &state, &l);
+    }
     let pool = pool(args.threads)?;
     let mut engine = Engine::new();
-    if args.parallel == "team" {
-        engine.use_team(args.threads)?;
-    }
+    give_team(args, &mut engine)?;
     let (seconds, rebuilds, cpu) = pool.install(|| -> Result<(f64, u64, Option<f64>)> {
         engine.ensure_ready(&mut state)?;
         if args.forces_only {
@@ -363,10 +503,12 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.steps as f64 / rebuilds.max(1) as f64
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
         args.steps,
         args.threads,
         args.parallel,
+        args.pin,
+        engine.team().map_or(0, |t| t.unbound_threads()),
         num(seconds),
         num(rate),
         cpu.map_or("null".to_string(), num),
