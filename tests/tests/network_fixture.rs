@@ -1,7 +1,10 @@
 //! The committed contact network of dem-analysis's floppy-mode tests
 //! (`nodes/analysis/tests/fixtures/b4_64_network.json`) is what its recipe produces: the
 //! 64-disk B4 specimen of seed 1 (frictional preparation, kappa = 1e4), prepared by
-//! `PreparationSpec::family(Family::B4, 64, 1)` and written by `dem_bus::snapshot`.
+//! `PreparationSpec::family(Family::B4, 64, 1)` with 2 force blocks (named, since the count is
+//! part of the arithmetic: a preparation from a gas amplifies the last bits of another
+//! summation order into another specimen, and the floppy-mode and rigidity tests are written
+//! for this one), and written by `dem_bus::snapshot`.
 //! `DEM_WRITE_FIXTURES=1` rewrites it instead.
 
 use std::path::PathBuf;
@@ -10,7 +13,10 @@ use dem_sim::programme::{Family, PreparationSpec, prepare};
 
 #[test]
 fn b4_network_fixture_is_reproducible_from_its_recipe() {
-    let spec = PreparationSpec::family(Family::B4, 64, 1);
+    let spec = PreparationSpec {
+        force_blocks: 2,
+        ..PreparationSpec::family(Family::B4, 64, 1)
+    };
     let (lab, _) = prepare(&spec, |_, _| {}).expect("the B4 recipe prepares");
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../nodes/analysis/tests/fixtures/b4_64_network.json");

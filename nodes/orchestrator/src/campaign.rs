@@ -731,6 +731,7 @@ impl CampaignFile {
             equilibrium: eq,
             max_steps: pr.max_steps,
             check_every: pr.check_every,
+            force_blocks: dem_sim::force_blocks::FORCE_BLOCKS,
         };
         preparation
             .contact_law()

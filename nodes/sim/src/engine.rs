@@ -34,7 +34,7 @@ use crate::cell::{Cell, Mat2, Vec2};
 
 use crate::error::{SimError, SimResult};
 use crate::forces::{
-    Accumulated, Body, ForceInputs, PairLoop, WorstOverlap, contact_forces_add_with,
+    Accumulated, Body, ForceInputs, PairLoop, WorstOverlap, contact_forces_add_by_slot,
 };
 use crate::neighbors::NeighborList;
 use crate::params::ContactLaw;
@@ -125,10 +125,7 @@ impl Default for BlowUpLimits {
     }
 }
 
-/// Pair blocks of the force stage: fixed, so that the summation order (and hence every bit
-/// of the result) does not depend on the number of threads; at most this many threads work
-/// on the pair loop at once.
-pub const FORCE_BLOCKS: usize = 2;
+pub use crate::force_blocks::FORCE_BLOCKS;
 
 /// What one step did, for monitoring.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -150,6 +147,8 @@ pub struct Engine {
     /// Identity of the per-disk constants the caches were built from (addresses and length
     /// of the radius, mass and inertia arrays): a different state rebuilds them.
     cache_key: [usize; 4],
+    /// The blocks' force sums, one buffer per block of the list's
+    /// [`crate::force_blocks::ForceBlocks`], one after the other.
     acc: Vec<Accumulated>,
     /// Blow-up limits (configurable).
     pub limits: BlowUpLimits,
@@ -286,11 +285,12 @@ impl Engine {
     /// overlap ratio, an error beyond the limit). [`Engine::combine_and_kick`] then makes the
     /// net force and torque of every disk.
     ///
-    /// The pair list is cut into [`FORCE_BLOCKS`] contiguous blocks, a number fixed
-    /// independently of the thread count. Each block accumulates the net forces of its pairs
-    /// into its own buffer, in pair order (blocks run in parallel when threads are available);
-    /// each disk then adds the blocks' buffers in block order. The arithmetic is the same for
-    /// any number of threads, so results are bit-identical.
+    /// The pair list is cut into the state's number of blocks
+    /// ([`NeighborList::force_blocks_count`], [`FORCE_BLOCKS`] by default), fixed
+    /// independently of the thread count ([`crate::force_blocks`]). Each block zeroes its own
+    /// buffer and adds the forces of its pairs into it, in pair order (blocks run in parallel
+    /// when threads are available); each disk then adds its entries in block order. The
+    /// arithmetic is the same for any number of threads, so results are bit-identical.
     fn contact_forces(&mut self, state: &mut SimState) -> SimResult<f64> {
         let SimState {
             particles,
@@ -308,19 +308,19 @@ impl Engine {
             l: &cell.l,
             dt: *dt,
         };
-        let n = particles.len();
-        let m = neighbors.pairs.len();
-        let block = m.div_ceil(FORCE_BLOCKS).max(1);
-        self.acc.resize(FORCE_BLOCKS * n, Accumulated::default());
+        let (layout, pairs, ut, fnorm, ftan) = neighbors.force_pass_parts(particles.len());
+        let block = layout.block_pairs().max(1);
+        self.acc.resize(layout.buffer_len(), Accumulated::default());
         let particles_ref: &Particles = particles;
         let pair_loop = PairLoop::fastest();
-        let block_forces = |b: usize, (acc, pairs, ut, fnorm, ftan): &mut BlockParts<'_>| {
-            // the buffers are zero here: the previous combination zeroed what it read
-            let mut w = contact_forces_add_with(
+        let block_forces = |b: usize, (acc, pairs, slots, ut, fnorm, ftan): &mut BlockParts<'_>| {
+            acc.fill(Accumulated::default());
+            let mut w = contact_forces_add_by_slot(
                 pair_loop,
                 &inputs,
                 particles_ref,
                 pairs,
+                slots,
                 ut,
                 fnorm,
                 ftan,
@@ -329,14 +329,17 @@ impl Engine {
             w.pair += b * block;
             w
         };
-        let blocks = self
-            .acc
-            .chunks_mut(n.max(1))
-            .zip(neighbors.pairs.chunks(block))
-            .zip(neighbors.ut.chunks_mut(block))
-            .zip(neighbors.fnorm.chunks_mut(block))
-            .zip(neighbors.ftan.chunks_mut(block))
-            .map(|((((acc, pairs), ut), fnorm), ftan)| (acc, pairs, ut, fnorm, ftan));
+        let blocks = layout
+            .split(&mut self.acc)
+            .into_iter()
+            .zip(pairs.chunks(block))
+            .zip(layout.slots().chunks(block))
+            .zip(ut.chunks_mut(block))
+            .zip(fnorm.chunks_mut(block))
+            .zip(ftan.chunks_mut(block))
+            .map(|(((((acc, pairs), slots), ut), fnorm), ftan)| {
+                (acc, pairs, slots, ut, fnorm, ftan)
+            });
         let mut parts: Vec<(BlockParts<'_>, WorstOverlap)> =
             blocks.map(|p| (p, WorstOverlap::default())).collect();
         for_each_part(&self.team, &mut parts, |b, (p, w)| *w = block_forces(b, p));
@@ -345,8 +348,6 @@ impl Engine {
             .map(|(_, w)| w)
             .fold(WorstOverlap::default(), crate::forces::worse);
         if worst.ratio.is_nan() || worst.ratio > self.limits.max_overlap {
-            // no combination follows: restore the zero buffers of the next pass
-            self.acc.fill(Accumulated::default());
             let p = neighbors.pairs[worst.pair];
             return Err(SimError::BlowUp {
                 step: *step,
@@ -377,23 +378,22 @@ impl Engine {
         let combine = CombineInputs {
             recip: &self.reciprocals,
             radius,
+            sums: &self.acc,
+            layout: state.neighbors.force_blocks(),
             kick,
         };
-        let mut parts: Vec<CombineParts<'_>> = buffer_parts(&mut self.acc, radius.len())
-            .into_iter()
-            .zip(v.chunks_mut(KICK_CHUNK))
+        let mut parts: Vec<CombineParts<'_>> = v
+            .chunks_mut(KICK_CHUNK)
             .zip(omega.chunks_mut(KICK_CHUNK))
             .zip(force.chunks_mut(KICK_CHUNK))
             .zip(torque.chunks_mut(KICK_CHUNK))
-            .map(|((((acc, v), omega), force), torque)| (acc, v, omega, force, torque))
+            .map(|(((v, omega), force), torque)| (v, omega, force, torque))
             .collect();
-        let range = |chunk: usize, (acc, v, omega, force, torque): &mut CombineParts<'_>| {
+        let range = |chunk: usize, (v, omega, force, torque): &mut CombineParts<'_>| {
             for k in 0..v.len() {
                 let p = chunk * KICK_CHUNK + k;
                 combine.combine_and_kick(
                     p,
-                    k,
-                    acc,
                     &mut v[k],
                     &mut omega[k],
                     &mut force[k],
@@ -579,24 +579,22 @@ impl Engine {
         let combine = CombineInputs {
             recip: &self.reciprocals,
             radius,
+            sums: &self.acc,
+            layout: state.neighbors.force_blocks(),
             kick: Some(kick),
         };
         let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
-        let mut parts: Vec<(FusedParts<'_>, (f64, Option<usize>))> =
-            buffer_parts(&mut self.acc, radius.len())
-                .into_iter()
-                .zip(s.chunks_mut(KICK_CHUNK))
-                .zip(v.chunks_mut(KICK_CHUNK))
-                .zip(omega.chunks_mut(KICK_CHUNK))
-                .zip(force.chunks_mut(KICK_CHUNK))
-                .zip(torque.chunks_mut(KICK_CHUNK))
-                .zip(self.bodies.chunks_mut(KICK_CHUNK))
-                .map(|((((((acc, s), v), omega), f), t), r)| {
-                    ((acc, s, v, omega, f, t, r), (0.0, None))
-                })
-                .collect();
+        let mut parts: Vec<(FusedParts<'_>, (f64, Option<usize>))> = s
+            .chunks_mut(KICK_CHUNK)
+            .zip(v.chunks_mut(KICK_CHUNK))
+            .zip(omega.chunks_mut(KICK_CHUNK))
+            .zip(force.chunks_mut(KICK_CHUNK))
+            .zip(torque.chunks_mut(KICK_CHUNK))
+            .zip(self.bodies.chunks_mut(KICK_CHUNK))
+            .map(|(((((s, v), omega), f), t), r)| ((s, v, omega, f, t, r), (0.0, None)))
+            .collect();
         let fused = |chunk: usize,
-                     ((acc, s, v, omega, force, torque, r), out): &mut (
+                     ((s, v, omega, force, torque, r), out): &mut (
             FusedParts<'_>,
             (f64, Option<usize>),
         )| {
@@ -605,8 +603,6 @@ impl Engine {
                 let p = chunk * KICK_CHUNK + k;
                 combine.combine_and_kick(
                     p,
-                    k,
-                    acc,
                     &mut v[k],
                     &mut omega[k],
                     &mut force[k],
@@ -657,11 +653,12 @@ impl Engine {
     }
 }
 
-/// The pair-list block of one force buffer: buffer, pairs, tangential displacements, normal
-/// and tangential forces.
+/// One block of the force pass: its buffer, pairs, entries of the pairs' disks in the
+/// buffer, tangential displacements, normal and tangential forces.
 type BlockParts<'a> = (
     &'a mut [Accumulated],
     &'a [crate::neighbors::Pair],
+    &'a [[u32; 2]],
     &'a mut [f64],
     &'a mut [f64],
     &'a mut [f64],
@@ -692,37 +689,12 @@ fn for_each_part<P: Send>(
     }
 }
 
-/// The force buffers' entries of a range of disks, one slice per block.
-type BufferParts<'a> = [&'a mut [Accumulated]; FORCE_BLOCKS];
+/// A range of disks in the force combination: velocities, spins, net forces and torques.
+type CombineParts<'a> = (&'a mut [Vec2], &'a mut [f64], &'a mut [Vec2], &'a mut [f64]);
 
-/// Cuts the force buffers (`FORCE_BLOCKS` blocks of `n` entries) into the [`KICK_CHUNK`]
-/// ranges of disks: range `k` gets entries `k * KICK_CHUNK..` of every block.
-fn buffer_parts(acc: &mut [Accumulated], n: usize) -> Vec<BufferParts<'_>> {
-    let mut blocks: Vec<std::slice::ChunksMut<'_, Accumulated>> = acc
-        .chunks_mut(n.max(1))
-        .map(|b| b.chunks_mut(KICK_CHUNK))
-        .collect();
-    (0..n.div_ceil(KICK_CHUNK))
-        .map(|_| {
-            std::array::from_fn(|b| blocks.get_mut(b).and_then(|c| c.next()).unwrap_or_default())
-        })
-        .collect()
-}
-
-/// A range of disks in the force combination: force buffers, velocities, spins, net forces
-/// and torques.
-type CombineParts<'a> = (
-    BufferParts<'a>,
-    &'a mut [Vec2],
-    &'a mut [f64],
-    &'a mut [Vec2],
-    &'a mut [f64],
-);
-
-/// A range of disks in the fused pass: force buffers, positions, velocities, spins, net
-/// forces, torques, bodies.
+/// A range of disks in the fused pass: positions, velocities, spins, net forces, torques,
+/// bodies.
 type FusedParts<'a> = (
-    BufferParts<'a>,
     &'a mut [Vec2],
     &'a mut [Vec2],
     &'a mut [f64],
@@ -840,30 +812,37 @@ fn worst_drift(a: (f64, Option<usize>), b: (f64, Option<usize>)) -> (f64, Option
 struct CombineInputs<'a> {
     recip: &'a [[f64; 2]],
     radius: &'a [f64],
+    /// The blocks' force sums ([`Engine::contact_forces`]).
+    sums: &'a [Accumulated],
+    /// Their layout; `None` only before any force pass (then there are no sums).
+    layout: Option<&'a crate::force_blocks::ForceBlocks>,
     kick: Option<(f64, Mat2)>,
 }
 
 impl CombineInputs<'_> {
-    /// Net force and torque of disk `p` (entry `k` of its range's buffers `acc`) from the
-    /// blocks' buffers, added in block order and left at zero for the next pass, and, with a
-    /// kick `(dt, M)`, its second half kick `v' <- M (v' + dt/2 F/m)`, `omega += dt/2 T/I`.
+    /// Net force and torque of disk `p` from its entries in the blocks' sums, added in block
+    /// order, and, with a kick `(dt, M)`, its second half kick `v' <- M (v' + dt/2 F/m)`,
+    /// `omega += dt/2 T/I`.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
     fn combine_and_kick(
         &self,
         p: usize,
-        k: usize,
-        acc: &mut BufferParts<'_>,
         v: &mut Vec2,
         omega: &mut f64,
         force: &mut Vec2,
         torque: &mut f64,
     ) {
-        let mut sum = std::mem::take(&mut acc[0][k]);
-        for block in acc.iter_mut().skip(1) {
-            let a = std::mem::take(&mut block[k]);
-            sum.force += a.force;
-            sum.ft_sum += a.ft_sum;
+        let mut sum = Accumulated::default();
+        if let Some(layout) = self.layout {
+            let mut entries = layout.entries(p).iter();
+            if let Some(&first) = entries.next() {
+                sum = self.sums[first as usize];
+            }
+            for &e in entries {
+                let a = &self.sums[e as usize];
+                sum.force += a.force;
+                sum.ft_sum += a.ft_sum;
+            }
         }
         let t = -self.radius[p] * sum.ft_sum;
         *force = sum.force;

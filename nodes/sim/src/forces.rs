@@ -89,6 +89,37 @@ use crate::neighbors::Pair;
 use crate::params::ContactLaw;
 use crate::particles::Particles;
 
+/// Where a pass adds the forces of its pair `k` (index within the pass's pairs): the entries
+/// `[i, j]` of the sums buffer that receive `-f` and `+f`.
+pub(crate) trait SumEntries: Copy {
+    /// The entries of pair `k`, `p`.
+    fn of(self, k: usize, p: Pair) -> [usize; 2];
+}
+
+/// Sums indexed by disk: pair `(i, j)` adds to entries `i` and `j`.
+#[derive(Clone, Copy)]
+pub(crate) struct ByDisk;
+
+impl SumEntries for ByDisk {
+    #[inline(always)]
+    fn of(self, _: usize, p: Pair) -> [usize; 2] {
+        [p.i as usize, p.j as usize]
+    }
+}
+
+/// Sums of a block of [`crate::force_blocks::ForceBlocks`]: pair `k` adds to the entries
+/// `slots[k]` of the block's buffer.
+#[derive(Clone, Copy)]
+pub(crate) struct BySlot<'a>(pub &'a [[u32; 2]]);
+
+impl SumEntries for BySlot<'_> {
+    #[inline(always)]
+    fn of(self, k: usize, _: Pair) -> [usize; 2] {
+        let s = self.0[k];
+        [s[0] as usize, s[1] as usize]
+    }
+}
+
 /// Pairs per parallel task: fixed, so results never depend on the number of threads.
 pub const PAIR_CHUNK: usize = 2048;
 
@@ -401,10 +432,7 @@ pub fn contact_forces_accumulate_with(
 }
 
 /// [`contact_forces_accumulate_with`] without zeroing `acc` first: the sums of the pairs are
-/// added onto its entries, which the caller keeps at zero between passes. The engine zeroes
-/// each entry where it reads it (the force combination, on the thread that owns the disk), so
-/// a pass writes no entry it does not add to: with two threads, zeroing whole buffers made
-/// every buffer line migrate between the cores' caches in every step.
+/// added onto its entries.
 #[allow(clippy::too_many_arguments)]
 pub fn contact_forces_add_with(
     which: PairLoop,
@@ -415,6 +443,51 @@ pub fn contact_forces_add_with(
     fnorm: &mut [f64],
     ftan: &mut [f64],
     acc: &mut [Accumulated],
+) -> WorstOverlap {
+    add_into(which, inp, particles, pairs, ut, fnorm, ftan, acc, ByDisk)
+}
+
+/// [`contact_forces_add_with`] into the buffer of one block of
+/// [`crate::force_blocks::ForceBlocks`]: pair `k` adds to the entries `slots[k]` of `acc`
+/// (`slots` as long as `pairs`).
+#[allow(clippy::too_many_arguments)]
+pub fn contact_forces_add_by_slot(
+    which: PairLoop,
+    inp: &ForceInputs<'_>,
+    particles: &Particles,
+    pairs: &[Pair],
+    slots: &[[u32; 2]],
+    ut: &mut [f64],
+    fnorm: &mut [f64],
+    ftan: &mut [f64],
+    acc: &mut [Accumulated],
+) -> WorstOverlap {
+    assert_eq!(slots.len(), pairs.len(), "one pair of entries per pair");
+    add_into(
+        which,
+        inp,
+        particles,
+        pairs,
+        ut,
+        fnorm,
+        ftan,
+        acc,
+        BySlot(slots),
+    )
+}
+
+/// The pass of [`contact_forces_add_with`] with the entries given by `at`.
+#[allow(clippy::too_many_arguments)]
+fn add_into<S: SumEntries>(
+    which: PairLoop,
+    inp: &ForceInputs<'_>,
+    particles: &Particles,
+    pairs: &[Pair],
+    ut: &mut [f64],
+    fnorm: &mut [f64],
+    ftan: &mut [f64],
+    acc: &mut [Accumulated],
+    at: S,
 ) -> WorstOverlap {
     let frictional = inp.law.mu > 0.0;
     if !frictional {
@@ -430,10 +503,10 @@ pub fn contact_forces_add_with(
             ftan: &mut *ftan,
         };
         let done = match (frictional, kernel.damped) {
-            (true, true) => batch::dispatch_avx2::<true, true>(&kernel, s, acc),
-            (true, false) => batch::dispatch_avx2::<true, false>(&kernel, s, acc),
-            (false, true) => batch::dispatch_avx2::<false, true>(&kernel, s, acc),
-            (false, false) => batch::dispatch_avx2::<false, false>(&kernel, s, acc),
+            (true, true) => batch::dispatch_avx2::<true, true, S>(&kernel, s, acc, at),
+            (true, false) => batch::dispatch_avx2::<true, false, S>(&kernel, s, acc, at),
+            (false, true) => batch::dispatch_avx2::<false, true, S>(&kernel, s, acc, at),
+            (false, false) => batch::dispatch_avx2::<false, false, S>(&kernel, s, acc, at),
         };
         if let Some(worst) = done {
             return worst;
@@ -442,11 +515,11 @@ pub fn contact_forces_add_with(
     #[cfg(not(target_arch = "x86_64"))]
     let _ = which; // only x86-64 has a batched loop
     if frictional {
-        accumulate(inp, particles, pairs, ut, fnorm, ftan, acc)
+        accumulate(inp, particles, pairs, ut, fnorm, ftan, acc, at)
     } else if inp.law.zeta > 0.0 {
-        accumulate_frictionless::<true>(inp, particles, pairs, fnorm, ftan, acc)
+        accumulate_frictionless::<true, S>(inp, particles, pairs, fnorm, ftan, acc, at)
     } else {
-        accumulate_frictionless::<false>(inp, particles, pairs, fnorm, ftan, acc)
+        accumulate_frictionless::<false, S>(inp, particles, pairs, fnorm, ftan, acc, at)
     }
 }
 
@@ -455,7 +528,8 @@ pub fn contact_forces_add_with(
 /// before the frictionless one existed (inlined into the dispatcher, register allocation
 /// around it changed and the step got about 6 % slower).
 #[inline(never)]
-fn accumulate(
+#[allow(clippy::too_many_arguments)]
+fn accumulate<S: SumEntries>(
     inp: &ForceInputs<'_>,
     particles: &Particles,
     pairs: &[Pair],
@@ -463,6 +537,7 @@ fn accumulate(
     fnorm: &mut [f64],
     ftan: &mut [f64],
     acc: &mut [Accumulated],
+    at: S,
 ) -> WorstOverlap {
     let kernel = Kernel::new(inp, particles);
     let mut worst = WorstOverlap::default();
@@ -475,10 +550,11 @@ fn accumulate(
         let out = kernel.pair(p, ut);
         *fnorm = out.f_n;
         *ftan = out.f_t;
-        let ai = &mut acc[p.i as usize];
+        let [ei, ej] = at.of(k, p);
+        let ai = &mut acc[ei];
         ai.force -= out.f;
         ai.ft_sum += out.f_t;
-        let aj = &mut acc[p.j as usize];
+        let aj = &mut acc[ej];
         aj.force += out.f;
         aj.ft_sum += out.f_t;
         if out.ratio > worst.ratio {
@@ -495,13 +571,14 @@ fn accumulate(
 /// ([`PairLoop::Scalar`]): net normal forces only (the sums of tangential forces stay 0, hence
 /// no torque).
 #[inline(never)]
-fn accumulate_frictionless<const DAMPED: bool>(
+fn accumulate_frictionless<const DAMPED: bool, S: SumEntries>(
     inp: &ForceInputs<'_>,
     particles: &Particles,
     pairs: &[Pair],
     fnorm: &mut [f64],
     ftan: &mut [f64],
     acc: &mut [Accumulated],
+    at: S,
 ) -> WorstOverlap {
     let kernel = Kernel::new(inp, particles);
     let mut worst = WorstOverlap::default();
@@ -513,8 +590,9 @@ fn accumulate_frictionless<const DAMPED: bool>(
         let out = kernel.pair_frictionless::<DAMPED>(p);
         *fnorm = out.f_n;
         *ftan = out.f_t;
-        acc[p.i as usize].force -= out.f;
-        acc[p.j as usize].force += out.f;
+        let [ei, ej] = at.of(k, p);
+        acc[ei].force -= out.f;
+        acc[ej].force += out.f;
         if out.ratio > worst.ratio {
             worst = WorstOverlap {
                 ratio: out.ratio,

@@ -15,6 +15,7 @@ pub mod checkpoint;
 pub mod diagnostics;
 pub mod engine;
 pub mod error;
+pub mod force_blocks;
 pub mod forces;
 pub mod gas;
 pub mod lammps;

@@ -17,6 +17,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::cell::{Cell, Mat2, Vec2, spectral_norm};
 use crate::error::{SimError, SimResult};
+use crate::force_blocks::{
+    CachedForceBlocks, FORCE_BLOCKS, ForceBlocks, LEGACY_FORCE_BLOCKS, MAX_FORCE_BLOCKS,
+};
 use crate::particles::Particles;
 
 /// A candidate pair: particles `i < j` and the image shift of `j`.
@@ -59,6 +62,22 @@ pub struct NeighborList {
     pub h_build: Mat2,
     /// Number of builds so far.
     pub builds: u64,
+    /// Number of blocks of the force pass ([`crate::force_blocks`]): part of the arithmetic
+    /// (the order in which each disk's forces are added), hence kept with the state. Lists
+    /// saved before it was kept read back as
+    /// [`crate::force_blocks::LEGACY_FORCE_BLOCKS`], the count they were computed with. Set it
+    /// with [`NeighborList::set_force_blocks_count`].
+    #[serde(default = "legacy_force_blocks")]
+    force_blocks_count: usize,
+    /// Where the force pass adds up its blocks' forces, made from `pairs` at each build (not
+    /// saved: a list read back makes it again when first asked).
+    #[serde(skip)]
+    force_blocks: CachedForceBlocks,
+}
+
+/// The block count of a list saved before the count was kept.
+fn legacy_force_blocks() -> usize {
+    LEGACY_FORCE_BLOCKS
 }
 
 impl NeighborList {
@@ -66,8 +85,62 @@ impl NeighborList {
     pub fn new(skin: f64) -> Self {
         NeighborList {
             skin,
+            force_blocks_count: FORCE_BLOCKS,
             ..Default::default()
         }
+    }
+
+    /// Number of blocks of the force pass (see the field's documentation).
+    pub fn force_blocks_count(&self) -> usize {
+        self.force_blocks_count
+    }
+
+    /// Sets the number of blocks of the force pass, 1 to
+    /// [`crate::force_blocks::MAX_FORCE_BLOCKS`]: more blocks balance threads of unequal
+    /// speed better, fewer cost less to add up. It changes the order of additions, hence the
+    /// last bits of the forces, and takes effect at the next force evaluation.
+    pub fn set_force_blocks_count(&mut self, count: usize) -> SimResult<()> {
+        if !(1..=MAX_FORCE_BLOCKS).contains(&count) {
+            return Err(SimError::InvalidParameter {
+                field: "force_blocks".into(),
+                value: count.to_string(),
+                allowed: format!("an integer from 1 to {MAX_FORCE_BLOCKS}"),
+            });
+        }
+        self.force_blocks_count = count;
+        Ok(())
+    }
+
+    /// The layout of the force pass's block sums for the current pairs over `disks` disks
+    /// (made at each build, or here for a list that has none, such as one read back from a
+    /// checkpoint), with the pairs and their contact state: `(layout, pairs, u_T, F_N, F_T)`.
+    #[allow(clippy::type_complexity)]
+    pub fn force_pass_parts(
+        &mut self,
+        disks: usize,
+    ) -> (&ForceBlocks, &[Pair], &mut [f64], &mut [f64], &mut [f64]) {
+        let count = self.force_blocks_count;
+        if let Some(b) = &self.force_blocks.0
+            && !b.fits(self.pairs.len(), disks, count)
+        {
+            self.force_blocks.0 = None;
+        }
+        let layout = self
+            .force_blocks
+            .0
+            .get_or_insert_with(|| ForceBlocks::new(&self.pairs, disks, count));
+        (
+            layout,
+            &self.pairs,
+            &mut self.ut,
+            &mut self.fnorm,
+            &mut self.ftan,
+        )
+    }
+
+    /// The layout [`NeighborList::force_pass_parts`] last used, if any.
+    pub fn force_blocks(&self) -> Option<&ForceBlocks> {
+        self.force_blocks.0.as_ref()
     }
 
     /// Whether a pair outside the list may have come into contact since the build.
@@ -150,6 +223,11 @@ impl NeighborList {
         self.s_build.truncate(n);
         self.h_build = cell.h;
         self.builds += 1;
+        self.force_blocks = CachedForceBlocks(Some(ForceBlocks::new(
+            &self.pairs,
+            n,
+            self.force_blocks_count,
+        )));
         Ok(())
     }
 }

@@ -511,6 +511,17 @@ pub struct PreparationSpec {
     pub max_steps: u64,
     /// Steps between equilibrium checks.
     pub check_every: u64,
+    /// Blocks of the force pass of the specimen's state
+    /// ([`crate::neighbors::NeighborList::set_force_blocks_count`]): part of the arithmetic,
+    /// so a recipe names it. Specs written before it existed read back as
+    /// [`crate::force_blocks::LEGACY_FORCE_BLOCKS`], the count they ran with.
+    #[serde(default = "legacy_force_blocks")]
+    pub force_blocks: usize,
+}
+
+/// The block count of a spec written before it named one.
+fn legacy_force_blocks() -> usize {
+    crate::force_blocks::LEGACY_FORCE_BLOCKS
 }
 
 impl PreparationSpec {
@@ -536,6 +547,7 @@ impl PreparationSpec {
             equilibrium: EquilibriumCriteria::default(),
             max_steps: 5_000_000,
             check_every: 500,
+            force_blocks: crate::force_blocks::FORCE_BLOCKS,
         }
     }
 
@@ -607,7 +619,8 @@ impl PreparationSpec {
         let dt = self
             .time_step
             .dt(&final_law, particles.min_mass(), estimate.c_limit)?;
-        let sim = SimState::new(particles, cell, law, dt, self.skin * self.scale.diameter)?;
+        let mut sim = SimState::new(particles, cell, law, dt, self.skin * self.scale.diameter)?;
+        sim.neighbors.set_force_blocks_count(self.force_blocks)?;
         let servo = self
             .servo
             .build(&final_law, &self.scale, dt, self.compression_inertia)?;

@@ -174,3 +174,27 @@ fn preparation_and_scene_fields_are_checked() {
         (0.5, 0.1, 1e5)
     );
 }
+
+#[test]
+fn force_block_counts_outside_1_to_4096_are_refused() {
+    let mut list = dem_sim::neighbors::NeighborList::new(0.1);
+    for bad in [0, 4097] {
+        let m = message(list.set_force_blocks_count(bad));
+        assert!(
+            m.contains("`force_blocks`") && m.contains("from 1 to 4096"),
+            "{m}"
+        );
+    }
+    assert_eq!(
+        list.force_blocks_count(),
+        dem_sim::force_blocks::FORCE_BLOCKS,
+        "a refused count leaves the list as it was"
+    );
+    list.set_force_blocks_count(4096)
+        .expect("the largest count");
+    let spec = PreparationSpec {
+        force_blocks: 0,
+        ..PreparationSpec::family(Family::A4, 16, 1)
+    };
+    assert!(message(spec.initial_lab()).contains("`force_blocks` = 0"));
+}

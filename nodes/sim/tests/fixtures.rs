@@ -1,5 +1,6 @@
 //! The committed fixture is what its recipe produces: preparing the small A4 scene (400 disks,
-//! seed 1) again gives a bit-identical lab. `DEM_WRITE_FIXTURES=1` rewrites it instead.
+//! seed 1, 2 force blocks) again gives a bit-identical lab. `DEM_WRITE_FIXTURES=1` rewrites it
+//! instead.
 
 mod common;
 
@@ -9,7 +10,10 @@ use dem_sim::programme::{Family, LAB_CHECKPOINT, PreparationSpec, prepare};
 
 #[test]
 fn a4_fixture_is_reproducible_from_its_recipe() {
-    let spec = PreparationSpec::family(Family::A4, 400, 1);
+    let spec = PreparationSpec {
+        force_blocks: 2,
+        ..PreparationSpec::family(Family::A4, 400, 1)
+    };
     let (lab, _) = prepare(&spec, |_, _| {}).unwrap();
     let path = fixture("a4_400.lab.json");
     if std::env::var_os("DEM_WRITE_FIXTURES").is_some() {

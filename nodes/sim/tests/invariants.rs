@@ -74,6 +74,57 @@ fn one_and_two_threads_give_bit_identical_states() {
     assert_eq!(checkpoint::digest(&a), checkpoint::digest(&b));
 }
 
+/// With 16 force blocks (each a buffer of only the disks it touches) the bits are again the
+/// same for 1 thread and teams of 2 and 3; they differ from 2 blocks only in the last bits of
+/// the sums (checked on the forces of one pass), and a checkpoint keeps the count.
+#[test]
+fn sixteen_force_blocks_give_the_same_bits_for_any_team() {
+    let blocked = |threads: usize| {
+        let mut lab = deforming_lab();
+        lab.sim.neighbors.set_force_blocks_count(16).unwrap();
+        if threads > 1 {
+            lab.engine_mut().use_team(threads).unwrap();
+        }
+        run(&mut lab, 300);
+        lab
+    };
+    let one = with_threads(1, || blocked(1));
+    assert!(one.sim.neighbors.builds >= 3);
+    assert_eq!(one.sim.neighbors.force_blocks_count(), 16);
+    for threads in [2, 3] {
+        assert_eq!(
+            checkpoint::digest(&one),
+            checkpoint::digest(&blocked(threads)),
+            "team of {threads}"
+        );
+    }
+    // the same state's forces with 2 and 16 blocks: equal but for rounding
+    let forces = |blocks: usize| {
+        let mut sim = one.sim.clone();
+        sim.neighbors.set_force_blocks_count(blocks).unwrap();
+        sim.forces_current = false;
+        let mut e = dem_sim::Engine::new();
+        e.ensure_ready(&mut sim).unwrap();
+        sim.particles.force.clone()
+    };
+    let (f2, f16) = (forces(2), forces(16));
+    let scale = f2.iter().map(|f| f.norm()).fold(0.0, f64::max);
+    let worst = f2
+        .iter()
+        .zip(&f16)
+        .map(|(a, b)| (a - b).norm())
+        .fold(0.0, f64::max);
+    assert!(scale > 0.0 && worst <= 1e-12 * scale, "{worst} of {scale}");
+    assert!(
+        f2 != f16,
+        "the block counts should differ in some last bits"
+    );
+    // saved and read back, the state keeps its count
+    let text = serde_json::to_string(&one.sim).unwrap();
+    let back: dem_sim::SimState = serde_json::from_str(&text).unwrap();
+    assert_eq!(back.neighbors.force_blocks_count(), 16);
+}
+
 #[test]
 fn a_thread_team_gives_the_same_bits_as_the_pool() {
     let pooled = with_threads(1, || {

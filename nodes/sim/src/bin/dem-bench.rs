@@ -24,7 +24,9 @@
 //! `--paired-blocks K` times `--threads` threads against 1 thread in one process, alternating
 //! blocks of K steps between two copies of the state, so that a shared machine's slow and fast
 //! phases hit both alike; it prints the speed-up and fails if the copies end with different
-//! bits.
+//! bits. With `--against-force-blocks B` the reference copy runs on `--threads` threads too,
+//! with B force blocks instead of `--force-blocks` (an A/B of the block count; the bits
+//! differ).
 //!
 //! `--independent-blocks K` runs `--threads` independent 1-thread engines at once in one
 //! process (each its own thread and copy of the state) against one of them alone, in
@@ -75,6 +77,15 @@ struct Args {
     /// spinning between the passes, `Engine::use_team`) or `rayon` (the pool).
     #[arg(long, default_value = "team", value_parser = ["team", "rayon"])]
     parallel: String,
+    /// Blocks of the force pass (default: the engine's, `dem_sim::force_blocks::FORCE_BLOCKS`).
+    /// Part of the arithmetic: a different count gives different last bits.
+    #[arg(long)]
+    force_blocks: Option<usize>,
+    /// With --paired-blocks: time --threads threads on a copy of the state with this many
+    /// force blocks against --threads threads with --force-blocks, instead of against 1
+    /// thread (the digests then differ, and are not compared).
+    #[arg(long, requires = "paired_blocks")]
+    against_force_blocks: Option<usize>,
     /// With `--parallel team`: bind the team's threads to cores (`Engine::use_pinned_team`;
     /// member `t` to core `t mod cores`, the stepping thread to the first core).
     #[arg(long)]
@@ -147,8 +158,8 @@ fn give_team(args: &Args, engine: &mut Engine) -> Result<()> {
 /// `--paired-blocks`: --threads threads (team or pool) against 1 thread, alternating.
 fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
     ensure!(
-        args.threads > 1,
-        "--paired-blocks needs --threads 2 or more"
+        args.threads > 1 || args.against_force_blocks.is_some(),
+        "--paired-blocks needs --threads 2 or more (or --against-force-blocks)"
     );
     ensure!(
         !args.forces_only,
@@ -156,9 +167,21 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
     );
     let n = many.particles.len();
     let mut one = many.clone();
-    let (pool_n, pool_1) = (pool(args.threads)?, pool(1)?);
+    // the reference copy: 1 thread, or --threads threads with --against-force-blocks blocks
+    let reference_threads = if let Some(b) = args.against_force_blocks {
+        one.neighbors
+            .set_force_blocks_count(b)
+            .context("--against-force-blocks")?;
+        args.threads
+    } else {
+        1
+    };
+    let (pool_n, pool_1) = (pool(args.threads)?, pool(reference_threads)?);
     let (mut engine_n, mut engine_1) = (Engine::new(), Engine::new());
     give_team(args, &mut engine_n)?;
+    if reference_threads > 1 {
+        give_team(args, &mut engine_1)?;
+    }
     let run = |pool: &rayon::ThreadPool, e: &mut Engine, s: &mut SimState, steps: u64| {
         pool.install(|| -> Result<f64> {
             let start = Instant::now();
@@ -190,13 +213,17 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
         dem_sim::checkpoint::digest(&one),
     );
     ensure!(
-        digest_n == digest_1,
+        digest_n == digest_1 || args.against_force_blocks.is_some(),
         "{} threads and 1 thread ended with different states ({digest_n} against {digest_1})",
         args.threads
     );
     let work = n as f64 * args.steps as f64;
+    let (blocks_n, blocks_1) = (
+        many.neighbors.force_blocks_count(),
+        one.neighbors.force_blocks_count(),
+    );
     eprintln!(
-        "{} steps x {n} disks, alternating blocks of {}: {} threads ({}) {:.4e}, 1 thread {:.4e} particle-steps/s, speed-up {:.3}",
+        "{} steps x {n} disks, alternating blocks of {}: {} threads ({}, {blocks_n} force blocks) {:.4e}, reference {reference_threads} thread(s) ({blocks_1} force blocks) {:.4e} particle-steps/s, speed-up {:.3}",
         args.steps,
         args.paired_blocks,
         args.threads,
@@ -206,7 +233,7 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
         t_1 / t_n
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{},\"digest\":\"{digest_n}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{blocks_n},\"reference_threads\":{reference_threads},\"reference_force_blocks\":{blocks_1},\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{},\"digest\":\"{digest_n}\"}}",
         args.steps,
         args.threads,
         args.parallel,
@@ -429,6 +456,12 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
     ensure!(args.steps > 0, "--steps must be positive");
     ensure!(args.threads > 0, "--threads must be positive");
     let mut state = load(args, path)?;
+    if let Some(b) = args.force_blocks {
+        state
+            .neighbors
+            .set_force_blocks_count(b)
+            .context("--force-blocks")?;
+    }
     let n = state.particles.len();
     let l = if args.deform {
         ensure!(args.rate.is_finite(), "--rate must be finite");

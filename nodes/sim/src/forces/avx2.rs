@@ -11,7 +11,6 @@ use std::arch::x86_64::*;
 use super::LANES;
 use super::batch::PairState;
 use super::{Accumulated, Body, Kernel};
-use crate::neighbors::Pair;
 
 /// `[x, y, v_x, v_y]` of a disk (one 256-bit load).
 #[inline]
@@ -95,23 +94,23 @@ fn store_sums(a: &mut Accumulated, v: __m256d) {
     unsafe { _mm256_storeu_pd((a as *mut Accumulated).cast::<f64>(), v) }
 }
 
-/// Adds the batch's forces to the disks' sums, pair by pair in order: `acc[i] -= f`,
-/// `acc[j] += f` on the force and `ft_sum += f_t` on both (the additions of the scalar
+/// Adds the batch's forces to the disks' sums, pair by pair in order: `acc[e_i] -= f`,
+/// `acc[e_j] += f` (`entries` `[e_i, e_j]` per pair) on the force and `ft_sum += f_t` on both (the additions of the scalar
 /// loop, two lanes of a register at a time). `f` holds `[f_x, f_y, f_t, 0]` per pair, with
 /// `f_t = 0` without friction (whose sums then stay untouched: `x + 0 = x` for the `+0` they
 /// hold).
 #[inline]
 #[target_feature(enable = "avx2")]
-fn scatter(acc: &mut [Accumulated], pairs: &[Pair], f: [__m256d; 4]) {
-    for (&p, f) in pairs.iter().zip(f) {
-        let ai = &mut acc[p.i as usize];
+fn scatter(acc: &mut [Accumulated], entries: [[usize; 2]; LANES], f: [__m256d; 4]) {
+    for ([ei, ej], f) in entries.into_iter().zip(f) {
+        let ai = &mut acc[ei];
         let a = load_sums(ai);
         // lanes 0, 1 (force) and 3 (pad - 0): a - f; lane 2 (ft_sum): a + f
         store_sums(
             ai,
             _mm256_blend_pd::<0b0100>(_mm256_sub_pd(a, f), _mm256_add_pd(a, f)),
         );
-        let aj = &mut acc[p.j as usize];
+        let aj = &mut acc[ej];
         store_sums(aj, _mm256_add_pd(load_sums(aj), f));
     }
 }
@@ -127,6 +126,7 @@ impl Kernel<'_> {
         &self,
         b: PairState<'_>,
         acc: &mut [Accumulated],
+        entries: [[usize; 2]; LANES],
     ) -> [f64; LANES] {
         let (inp, law) = (self.inp, self.inp.law);
         let p = [b.pairs[0], b.pairs[1], b.pairs[2], b.pairs[3]];
@@ -218,7 +218,7 @@ impl Kernel<'_> {
         }
         store(b.fnorm, keep(f_n));
         store(b.ftan, f_t);
-        scatter(acc, b.pairs, transpose([keep(fx), keep(fy), f_t, zero]));
+        scatter(acc, entries, transpose([keep(fx), keep(fy), f_t, zero]));
         let mut out = [0.0; LANES];
         store(&mut out, _mm256_blendv_pd(ratio, apart_ratio, apart));
         out

@@ -8,7 +8,7 @@
 //! contracts), so a batch gives the bits of the scalar loop. The per-disk sums are then added
 //! serially, in pair order, exactly as the scalar loop adds them.
 
-use super::{Accumulated, Kernel, LANES, WorstOverlap};
+use super::{Accumulated, Kernel, LANES, SumEntries, WorstOverlap};
 use crate::cell::Vec2;
 use crate::neighbors::Pair;
 
@@ -25,38 +25,40 @@ pub(super) struct PairState<'s> {
     pub ftan: &'s mut [f64],
 }
 
-/// Adds the force `f` on `j` (and `-f` on `i`) of pair `p` and, with friction, its
+/// Adds the force `f` on `j` (and `-f` on `i`) of a pair whose sums are the entries `[ei, ej]`
+/// of `acc` and, with friction, its
 /// tangential force `f_t` to both disks' sums: the scalar loop's additions, in its order.
 #[inline(always)]
 pub(super) fn add_pair<const FRICTIONAL: bool>(
     acc: &mut [Accumulated],
-    p: Pair,
+    [ei, ej]: [usize; 2],
     f: Vec2,
     f_t: f64,
 ) {
-    let ai = &mut acc[p.i as usize];
+    let ai = &mut acc[ei];
     ai.force -= f;
     if FRICTIONAL {
         ai.ft_sum += f_t;
     }
-    let aj = &mut acc[p.j as usize];
+    let aj = &mut acc[ej];
     aj.force += f;
     if FRICTIONAL {
         aj.ft_sum += f_t;
     }
 }
 
-/// The pass of [`super::contact_forces_accumulate`] in batches. `batch(b, acc)` evaluates the
-/// [`LANES`] pairs of `b`, writes their contact state, adds their forces to `acc` in pair
-/// order and returns their overlap ratios. Adds onto `acc` (the caller zeroes it), and returns the worst overlap
+/// The pass of [`super::contact_forces_accumulate`] in batches. `batch(b, acc, entries)` evaluates the
+/// [`LANES`] pairs of `b`, writes their contact state, adds their forces to the `entries` of
+/// `acc` (those `at` gives) in pair order and returns their overlap ratios. Adds onto `acc` (the caller zeroes it), and returns the worst overlap
 /// (first pair of the largest ratio). The pairs beyond the last full batch go through the
 /// scalar kernel.
 #[inline(always)]
-fn pass<const FRICTIONAL: bool, const DAMPED: bool>(
+fn pass<const FRICTIONAL: bool, const DAMPED: bool, S: SumEntries>(
     kernel: &Kernel<'_>,
     s: PairState<'_>,
     acc: &mut [Accumulated],
-    mut batch: impl FnMut(PairState<'_>, &mut [Accumulated]) -> [f64; LANES],
+    at: S,
+    mut batch: impl FnMut(PairState<'_>, &mut [Accumulated], [[usize; 2]; LANES]) -> [f64; LANES],
 ) -> WorstOverlap {
     let PairState {
         pairs,
@@ -73,7 +75,8 @@ fn pass<const FRICTIONAL: bool, const DAMPED: bool>(
             fnorm: &mut fnorm[k..k + LANES],
             ftan: &mut ftan[k..k + LANES],
         };
-        let ratio = batch(b, acc);
+        let entries = std::array::from_fn(|l| at.of(k + l, pairs[k + l]));
+        let ratio = batch(b, acc, entries);
         for (l, &r) in ratio.iter().enumerate() {
             if r > worst.ratio {
                 worst = WorstOverlap {
@@ -90,7 +93,7 @@ fn pass<const FRICTIONAL: bool, const DAMPED: bool>(
         };
         fnorm[k] = out.f_n;
         ftan[k] = out.f_t;
-        add_pair::<FRICTIONAL>(acc, p, out.f, out.f_t);
+        add_pair::<FRICTIONAL>(acc, at.of(k, p), out.f, out.f_t);
         if out.ratio > worst.ratio {
             worst = WorstOverlap {
                 ratio: out.ratio,
@@ -104,26 +107,28 @@ fn pass<const FRICTIONAL: bool, const DAMPED: bool>(
 /// [`pass`] compiled for AVX2 (and the SSE/AVX levels it implies; no FMA).
 #[target_feature(enable = "avx2")]
 #[inline(never)]
-fn pass_avx2<const FRICTIONAL: bool, const DAMPED: bool>(
+fn pass_avx2<const FRICTIONAL: bool, const DAMPED: bool, S: SumEntries>(
     kernel: &Kernel<'_>,
     s: PairState<'_>,
     acc: &mut [Accumulated],
+    at: S,
 ) -> WorstOverlap {
-    pass::<FRICTIONAL, DAMPED>(kernel, s, acc, |b, acc| {
-        kernel.batch_avx2::<FRICTIONAL, DAMPED>(b, acc)
+    pass::<FRICTIONAL, DAMPED, S>(kernel, s, acc, at, |b, acc, entries| {
+        kernel.batch_avx2::<FRICTIONAL, DAMPED>(b, acc, entries)
     })
 }
 
 /// Runs [`pass`] compiled for AVX2 if the CPU has it; `None` (nothing done) if not.
-pub(super) fn dispatch_avx2<const FRICTIONAL: bool, const DAMPED: bool>(
+pub(super) fn dispatch_avx2<const FRICTIONAL: bool, const DAMPED: bool, S: SumEntries>(
     kernel: &Kernel<'_>,
     s: PairState<'_>,
     acc: &mut [Accumulated],
+    at: S,
 ) -> Option<WorstOverlap> {
     if !std::arch::is_x86_feature_detected!("avx2") {
         return None;
     }
     // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of a
     // `target_feature(enable = "avx2")` function.
-    Some(unsafe { pass_avx2::<FRICTIONAL, DAMPED>(kernel, s, acc) })
+    Some(unsafe { pass_avx2::<FRICTIONAL, DAMPED, S>(kernel, s, acc, at) })
 }
