@@ -6,6 +6,11 @@
 # and two campaign workers on this machine; compare it with the trivially parallel sqrt loop
 # of `dem-bench --calibrate-parallel`, which uses no memory.
 #
+# Caveat: the two processes' timed loops start and end at slightly different times, and the
+# rates are added as if they overlapped fully, which flatters the pair. `dem-bench --threads 2
+# --independent-blocks 100` measures the same ceiling inside one process, in synchronised
+# blocks, with the threads taking turns at the 1-thread reference.
+#
 #   bench/engine_pair.sh DATA [STEPS] [ROUNDS]
 #
 # Prints one line per round: alone rate, the pair's two rates, combined speed-up.
