@@ -174,27 +174,30 @@ impl Engine {
     /// for any number of threads. Clones of the engine share the team; a clone that finds it
     /// busy runs its passes alone.
     pub fn use_team(&mut self, threads: usize) -> SimResult<()> {
-        self.team = if threads > 1 {
-            Some(Arc::new(Team::new(threads).map_err(|e| SimError::Io {
-                context: format!("starting the engine's team of {threads} threads"),
-                source: e,
-            })?))
-        } else {
-            None
-        };
-        Ok(())
+        self.start_team(threads, false)
     }
 
     /// [`Engine::use_team`] with the team's threads bound to cores ([`Team::pinned`]): member
     /// `t` to core `t mod cores`, and the thread that steps the engine to the first core from
     /// its first step on (it stays bound). For a process that has the machine to itself.
     pub fn use_pinned_team(&mut self, threads: usize) -> SimResult<()> {
+        self.start_team(threads, true)
+    }
+
+    /// A team of `threads` (bound to cores if `pinned`), or none for `threads <= 1`.
+    fn start_team(&mut self, threads: usize, pinned: bool) -> SimResult<()> {
         self.team = if threads > 1 {
-            Some(Arc::new(Team::pinned(threads).map_err(|e| {
-                SimError::Io {
-                    context: format!("starting the engine's pinned team of {threads} threads"),
-                    source: e,
-                }
+            let team = if pinned {
+                Team::pinned(threads)
+            } else {
+                Team::new(threads)
+            };
+            Some(Arc::new(team.map_err(|e| SimError::Io {
+                context: format!(
+                    "starting the engine's {}team of {threads} threads",
+                    if pinned { "pinned " } else { "" }
+                ),
+                source: e,
             })?))
         } else {
             None
