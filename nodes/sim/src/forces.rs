@@ -428,28 +428,12 @@ pub fn contact_forces_accumulate_with(
     acc: &mut [Accumulated],
 ) -> WorstOverlap {
     acc.fill(Accumulated::default());
-    contact_forces_add_with(which, inp, particles, pairs, ut, fnorm, ftan, acc)
-}
-
-/// [`contact_forces_accumulate_with`] without zeroing `acc` first: the sums of the pairs are
-/// added onto its entries.
-#[allow(clippy::too_many_arguments)]
-pub fn contact_forces_add_with(
-    which: PairLoop,
-    inp: &ForceInputs<'_>,
-    particles: &Particles,
-    pairs: &[Pair],
-    ut: &mut [f64],
-    fnorm: &mut [f64],
-    ftan: &mut [f64],
-    acc: &mut [Accumulated],
-) -> WorstOverlap {
     add_into(which, inp, particles, pairs, ut, fnorm, ftan, acc, ByDisk)
 }
 
-/// [`contact_forces_add_with`] into the buffer of one block of
+/// [`contact_forces_accumulate_with`] into the buffer of one block of
 /// [`crate::force_blocks::ForceBlocks`]: pair `k` adds to the entries `slots[k]` of `acc`
-/// (`slots` as long as `pairs`).
+/// (`slots` as long as `pairs`), adding onto its entries (the caller zeroes them).
 #[allow(clippy::too_many_arguments)]
 pub fn contact_forces_add_by_slot(
     which: PairLoop,
@@ -476,7 +460,8 @@ pub fn contact_forces_add_by_slot(
     )
 }
 
-/// The pass of [`contact_forces_add_with`] with the entries given by `at`.
+/// The pass of [`contact_forces_accumulate_with`], adding onto `acc` (not zeroed) at the
+/// entries given by `at`.
 #[allow(clippy::too_many_arguments)]
 fn add_into<S: SumEntries>(
     which: PairLoop,
