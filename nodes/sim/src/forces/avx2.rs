@@ -16,14 +16,17 @@ use super::{Accumulated, Body, Kernel};
 #[inline]
 #[target_feature(enable = "avx2")]
 fn head(b: &Body) -> __m256d {
-    _mm256_setr_pd(b.r.x, b.r.y, b.v.x, b.v.y)
+    // SAFETY: `Body` is `repr(C)` of seven doubles (`Vec2` is two contiguous doubles), so
+    // doubles 0-3 are readable; unaligned loads are allowed.
+    unsafe { _mm256_loadu_pd((b as *const Body).cast::<f64>()) }
 }
 
 /// `[v_y, omega, R, 1/2R]` of a disk (one 256-bit load).
 #[inline]
 #[target_feature(enable = "avx2")]
 fn tail(b: &Body) -> __m256d {
-    _mm256_setr_pd(b.v.y, b.omega, b.radius, b.inv_diameter)
+    // SAFETY: as in `head`, doubles 3-6 of the seven are readable.
+    unsafe { _mm256_loadu_pd((b as *const Body).cast::<f64>().add(3)) }
 }
 
 /// Transposes four rows of four doubles into four columns (exact: moves bits only).
@@ -115,7 +118,61 @@ fn scatter(acc: &mut [Accumulated], entries: [[usize; 2]; LANES], f: [__m256d; 4
     }
 }
 
+/// The per-pass constants of [`Kernel::batch_avx2`], each broadcast to all lanes once per pass
+/// instead of once per batch.
+pub(super) struct Splats {
+    a1x: __m256d,
+    a1y: __m256d,
+    a2x: __m256d,
+    a2y: __m256d,
+    l00: __m256d,
+    l01: __m256d,
+    l10: __m256d,
+    l11: __m256d,
+    kn: __m256d,
+    alpha: __m256d,
+    minus_kt: __m256d,
+    mu: __m256d,
+    dt: __m256d,
+    inv_kt: __m256d,
+}
+
+impl Splats {
+    /// The constants of `kernel`'s pass.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(super) fn new(kernel: &Kernel<'_>) -> Self {
+        let (inp, law) = (kernel.inp, kernel.inp.law);
+        let l = inp.l;
+        let splat = |x: f64| _mm256_set1_pd(x);
+        Splats {
+            a1x: splat(kernel.a1.x),
+            a1y: splat(kernel.a1.y),
+            a2x: splat(kernel.a2.x),
+            a2y: splat(kernel.a2.y),
+            l00: splat(l[(0, 0)]),
+            l01: splat(l[(0, 1)]),
+            l10: splat(l[(1, 0)]),
+            l11: splat(l[(1, 1)]),
+            kn: splat(law.kn),
+            alpha: splat(kernel.alpha_global),
+            minus_kt: neg(splat(law.kt)),
+            mu: splat(law.mu),
+            dt: splat(inp.dt),
+            inv_kt: splat(kernel.inv_kt),
+        }
+    }
+}
+
 impl Kernel<'_> {
+    /// The dashpot coefficients of four pairs under the per-pair reduced-mass model.
+    #[cold]
+    #[inline(never)]
+    fn pair_alphas(&self, p: [crate::neighbors::Pair; LANES]) -> [f64; LANES] {
+        let (m, law) = (&self.particles.mass, self.inp.law);
+        p.map(|q| law.alpha(m[q.i as usize], m[q.j as usize]))
+    }
+
     /// The contact law on the 4 pairs of `b`, with for every lane the bits of
     /// [`Kernel::pair`] (with friction) or [`Kernel::pair_frictionless`]: writes their
     /// contact state, adds their forces to `acc` in pair order and returns their overlap
@@ -124,13 +181,22 @@ impl Kernel<'_> {
     #[target_feature(enable = "avx2")]
     pub(super) fn batch_avx2<const FRICTIONAL: bool, const DAMPED: bool>(
         &self,
+        c: &Splats,
         b: PairState<'_>,
         acc: &mut [Accumulated],
         entries: [[usize; 2]; LANES],
     ) -> [f64; LANES] {
-        let (inp, law) = (self.inp, self.inp.law);
+        let inp = self.inp;
         let p = [b.pairs[0], b.pairs[1], b.pairs[2], b.pairs[3]];
         let bi = p.map(|q| &inp.bodies[q.i as usize]);
+        // per-pair dashpots first, out of line, while few registers are live
+        let alpha = if DAMPED && self.per_pair_alpha {
+            let a = self.pair_alphas(p);
+            // SAFETY: `a` holds four doubles; unaligned loads are allowed.
+            unsafe { _mm256_loadu_pd(a.as_ptr()) }
+        } else {
+            c.alpha
+        };
         let bj = p.map(|q| &inp.bodies[q.j as usize]);
         // [x, y, v_x, v_y]_j - [x, y, v_x, v_y]_i, then one register per component
         let [dx, dy, dvx, dvy] = transpose([0, 1, 2, 3].map(|l| {
@@ -147,14 +213,8 @@ impl Kernel<'_> {
         let n2 = shift(p.map(|q| q.n2));
         let splat = |x: f64| _mm256_set1_pd(x);
         let (add, sub, mul) = (_mm256_add_pd, _mm256_sub_pd, _mm256_mul_pd);
-        let lx = add(
-            add(dx, mul(splat(self.a1.x), n1)),
-            mul(splat(self.a2.x), n2),
-        );
-        let ly = add(
-            add(dy, mul(splat(self.a1.y), n1)),
-            mul(splat(self.a2.y), n2),
-        );
+        let lx = add(add(dx, mul(c.a1x, n1)), mul(c.a2x, n2));
+        let ly = add(add(dy, mul(c.a1y, n1)), mul(c.a2y, n2));
         let sum = add(r_i, r_j);
         let d2 = add(mul(lx, lx), mul(ly, ly));
         let nan = _mm256_cmp_pd::<_CMP_UNORD_Q>(d2, d2);
@@ -163,24 +223,10 @@ impl Kernel<'_> {
         let inv = _mm256_div_pd(splat(1.0), dist);
         let (nx, ny) = (mul(lx, inv), mul(ly, inv));
         let h = sub(sum, dist);
-        let l = inp.l;
-        let dvx = add(
-            add(dvx, mul(splat(l[(0, 0)]), lx)),
-            mul(splat(l[(0, 1)]), ly),
-        );
-        let dvy = add(
-            add(dvy, mul(splat(l[(1, 0)]), lx)),
-            mul(splat(l[(1, 1)]), ly),
-        );
-        let mut f_n = mul(splat(law.kn), h);
+        let dvx = add(add(dvx, mul(c.l00, lx)), mul(c.l01, ly));
+        let dvy = add(add(dvy, mul(c.l10, lx)), mul(c.l11, ly));
+        let mut f_n = mul(c.kn, h);
         if DAMPED {
-            let alpha = if self.per_pair_alpha {
-                let m = &self.particles.mass;
-                let a = p.map(|q| law.alpha(m[q.i as usize], m[q.j as usize]));
-                _mm256_setr_pd(a[0], a[1], a[2], a[3])
-            } else {
-                splat(self.alpha_global)
-            };
             f_n = sub(f_n, mul(alpha, add(mul(dvx, nx), mul(dvy, ny))));
         }
         // f64::max(f_n, 0.0): vmaxpd gives its second operand, 0, for a NaN f_n
@@ -191,14 +237,14 @@ impl Kernel<'_> {
                 // t = (-n_y, n_x)
                 let spin = add(mul(omega_i, r_i), mul(omega_j, r_j));
                 let vt = sub(add(mul(neg(dvx), ny), mul(dvy, nx)), spin);
-                let u = add(load(ut), mul(vt, splat(inp.dt)));
-                let f_t = mul(neg(splat(law.kt)), u);
-                let bound = mul(splat(law.mu), f_n);
+                let u = add(load(ut), mul(vt, c.dt));
+                let f_t = mul(c.minus_kt, u);
+                let bound = mul(c.mu, f_n);
                 let sign = splat(-0.0);
                 // bound.copysign(f_t)
                 let clipped = _mm256_or_pd(_mm256_andnot_pd(sign, bound), _mm256_and_pd(sign, f_t));
                 let slips = _mm256_cmp_pd::<_CMP_GT_OQ>(_mm256_andnot_pd(sign, f_t), bound);
-                let u_clipped = mul(neg(clipped), splat(self.inv_kt));
+                let u_clipped = mul(neg(clipped), c.inv_kt);
                 (
                     _mm256_blendv_pd(f_t, clipped, slips),
                     _mm256_blendv_pd(u, u_clipped, slips),

@@ -113,8 +113,9 @@ fn pass_avx2<const FRICTIONAL: bool, const DAMPED: bool, S: SumEntries>(
     acc: &mut [Accumulated],
     at: S,
 ) -> WorstOverlap {
+    let c = super::avx2::Splats::new(kernel);
     pass::<FRICTIONAL, DAMPED, S>(kernel, s, acc, at, |b, acc, entries| {
-        kernel.batch_avx2::<FRICTIONAL, DAMPED>(b, acc, entries)
+        kernel.batch_avx2::<FRICTIONAL, DAMPED>(&c, b, acc, entries)
     })
 }
 
