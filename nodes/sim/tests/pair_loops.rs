@@ -3,7 +3,7 @@
 //! (`u_T`, `F_N`, `F_T`), per-disk sums and worst overlaps, on the committed A4 packing with
 //! spins, velocities, a velocity gradient and stretched tangential histories that make contacts
 //! slip, for every contact law the engine specialises (frictional or not, damped or not,
-//! global or per-pair dashpot), and with NaN geometry.
+//! global or per-pair dashpot), with NaN geometry and with tied worst overlaps.
 
 mod common;
 
@@ -225,6 +225,59 @@ fn pair_loops_agree_on_nan_geometry() {
             out.worst.ratio,
             f64::INFINITY,
             "NaN geometry is reported as infinite"
+        );
+    }
+}
+
+#[test]
+fn pair_loops_report_the_first_of_tied_worst_overlaps() {
+    let state = perturbed_state();
+    let mut bodies = Body::collect(&state.particles, &state.cell.h);
+    let pairs = &state.neighbors.pairs;
+    // three interior pairs of distinct disks: `first` in the last lane of its batch, `lower`
+    // in the first lane of a later batch, `same` in the first one's lane two batches on
+    let interior = |k: usize| pairs[k].n1 == 0 && pairs[k].n2 == 0;
+    let first = (0..pairs.len() / 2)
+        .find(|&k| k % LANES == LANES - 1 && interior(k))
+        .expect("an interior pair in the last lane");
+    let disjoint = |k: usize, taken: &[usize]| {
+        let p = pairs[k];
+        taken.iter().all(|&t| {
+            ![pairs[t].i, pairs[t].j]
+                .iter()
+                .any(|d| *d == p.i || *d == p.j)
+        })
+    };
+    let same = (first + 2 * LANES..pairs.len())
+        .step_by(LANES)
+        .find(|&k| interior(k) && disjoint(k, &[first]))
+        .expect("an interior pair in the same lane");
+    let lower = (first + 1..pairs.len())
+        .find(|&k| k % LANES == 0 && k != same && interior(k) && disjoint(k, &[first, same]))
+        .expect("an interior pair in the first lane");
+    // the same exact overlap (radius 0.5, centres 0.5 apart: ratio 0.5) far from the packing
+    for (n, &k) in [first, lower, same].iter().enumerate() {
+        let p = pairs[k];
+        for (d, x) in [(p.i, 0.0), (p.j, 0.5)] {
+            let b = &mut bodies[d as usize];
+            b.r.x = 1024.0 + 8.0 * n as f64 + x;
+            b.r.y = 1024.0;
+            b.radius = 0.5;
+            b.inv_diameter = 1.0;
+        }
+    }
+    for law in [
+        state.law,
+        ContactLaw {
+            mu: 0.0,
+            ..state.law
+        },
+    ] {
+        let out = assert_loops_agree(&state, &bodies, &law, "tied overlaps");
+        assert_eq!(out.worst.ratio, 0.5, "the three tied pairs are the worst");
+        assert_eq!(
+            out.worst.pair, first,
+            "the first of the tied pairs is reported"
         );
     }
 }
