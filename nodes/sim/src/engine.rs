@@ -602,17 +602,33 @@ impl Engine {
             (f64, Option<usize>),
         )| {
             *out = (0.0, None);
-            for k in 0..s.len() {
-                let p = chunk * KICK_CHUNK + k;
-                combine.combine_and_kick(
-                    p,
+            let base = chunk * KICK_CHUNK;
+            let n = s.len();
+            // every slice cut to the range's `n` disks, so that the loop checks no bounds
+            let (v, omega, force, torque, r) = (
+                &mut v[..n],
+                &mut omega[..n],
+                &mut force[..n],
+                &mut torque[..n],
+                &mut r[..n],
+            );
+            let recip = &combine.recip[base..base + n];
+            let radius = &combine.radius[base..base + n];
+            let s_build = &shared.s_build[base..base + n];
+            for k in 0..n {
+                let p = base + k;
+                combine.combine_and_kick_with(
+                    combine.entries(p),
+                    radius[k],
+                    recip[k],
                     &mut v[k],
                     &mut omega[k],
                     &mut force[k],
                     &mut torque[k],
                 );
-                let d2 = shared.kick_and_drift(
-                    p,
+                let d2 = shared.kick_and_drift_with(
+                    recip[k],
+                    s_build[k],
                     force[k],
                     torque[k],
                     &mut s[k],
@@ -777,15 +793,46 @@ impl<'a> DriftInputs<'a> {
         omega: &mut f64,
         body: &mut Body,
     ) -> f64 {
-        let [inv_m, inv_i] = self.recip[p];
-        let vk = *v + (f * inv_m - self.l * *v) * (0.5 * self.dt);
-        *v = vk;
-        *omega += 0.5 * self.dt * t * inv_i;
-        *s += self.h_mid_inv * vk * self.dt;
-        body.r = self.h1 * *s;
-        body.v = vk;
+        self.kick_and_drift_with(self.recip[p], self.s_build[p], f, t, s, v, omega, body)
+    }
+
+    /// [`DriftInputs::kick_and_drift`] of a disk of reciprocal mass and moment of inertia
+    /// `[1/m, 1/I]` and position `s_build` at the last rebuild, written on components (the
+    /// operations of the matrix and vector products, in their order).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn kick_and_drift_with(
+        &self,
+        [inv_m, inv_i]: [f64; 2],
+        s_build: Vec2,
+        f: Vec2,
+        t: f64,
+        s: &mut Vec2,
+        v: &mut Vec2,
+        omega: &mut f64,
+        body: &mut Body,
+    ) -> f64 {
+        let (l, h, h1, half_dt) = (&self.l, &self.h_mid_inv, &self.h1, 0.5 * self.dt);
+        let (vx, vy) = (v.x, v.y);
+        let lvx = l[(0, 0)] * vx + l[(0, 1)] * vy;
+        let lvy = l[(1, 0)] * vx + l[(1, 1)] * vy;
+        let vkx = vx + (f.x * inv_m - lvx) * half_dt;
+        let vky = vy + (f.y * inv_m - lvy) * half_dt;
+        *v = Vec2::new(vkx, vky);
+        *omega += half_dt * t * inv_i;
+        let sx = s.x + (h[(0, 0)] * vkx + h[(0, 1)] * vky) * self.dt;
+        let sy = s.y + (h[(1, 0)] * vkx + h[(1, 1)] * vky) * self.dt;
+        *s = Vec2::new(sx, sy);
+        body.r = Vec2::new(
+            h1[(0, 0)] * sx + h1[(0, 1)] * sy,
+            h1[(1, 0)] * sx + h1[(1, 1)] * sy,
+        );
+        body.v = *v;
         body.omega = *omega;
-        (self.h1 * (*s - self.s_build[p])).norm_squared()
+        let (dx, dy) = (sx - s_build.x, sy - s_build.y);
+        let ex = h1[(0, 0)] * dx + h1[(0, 1)] * dy;
+        let ey = h1[(1, 0)] * dx + h1[(1, 1)] * dy;
+        ex * ex + ey * ey
     }
 }
 
@@ -835,24 +882,61 @@ impl CombineInputs<'_> {
         force: &mut Vec2,
         torque: &mut f64,
     ) {
-        let mut sum = Accumulated::default();
-        if let Some(layout) = self.layout {
-            let mut entries = layout.entries(p).iter();
-            if let Some(&first) = entries.next() {
-                sum = self.sums[first as usize];
-            }
-            for &e in entries {
-                let a = &self.sums[e as usize];
-                sum.force += a.force;
-                sum.ft_sum += a.ft_sum;
-            }
+        self.combine_and_kick_with(
+            self.entries(p),
+            self.radius[p],
+            self.recip[p],
+            v,
+            omega,
+            force,
+            torque,
+        );
+    }
+
+    /// Disk `p`'s entries in the blocks' sums (none before any force pass).
+    #[inline(always)]
+    fn entries(&self, p: usize) -> &[u32] {
+        match self.layout {
+            Some(layout) => layout.entries(p),
+            None => &[],
         }
-        let t = -self.radius[p] * sum.ft_sum;
+    }
+
+    /// [`CombineInputs::combine_and_kick`] of a disk of entries `entries`, radius `radius` and
+    /// `[1/m, 1/I]`, written on components (the operations of the matrix and vector products,
+    /// in their order).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn combine_and_kick_with(
+        &self,
+        entries: &[u32],
+        radius: f64,
+        [inv_m, inv_i]: [f64; 2],
+        v: &mut Vec2,
+        omega: &mut f64,
+        force: &mut Vec2,
+        torque: &mut f64,
+    ) {
+        let mut sum = Accumulated::default();
+        let mut entries = entries.iter();
+        if let Some(&first) = entries.next() {
+            sum = self.sums[first as usize];
+        }
+        for &e in entries {
+            let a = &self.sums[e as usize];
+            sum.force += a.force;
+            sum.ft_sum += a.ft_sum;
+        }
+        let t = -radius * sum.ft_sum;
         *force = sum.force;
         *torque = t;
         if let Some((dt, m)) = self.kick {
-            let [inv_m, inv_i] = self.recip[p];
-            *v = m * (*v + sum.force * (0.5 * dt * inv_m));
+            let c = 0.5 * dt * inv_m;
+            let (wx, wy) = (v.x + sum.force.x * c, v.y + sum.force.y * c);
+            *v = Vec2::new(
+                m[(0, 0)] * wx + m[(0, 1)] * wy,
+                m[(1, 0)] * wx + m[(1, 1)] * wy,
+            );
             *omega += 0.5 * dt * t * inv_i;
         }
     }
