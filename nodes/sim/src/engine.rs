@@ -587,6 +587,15 @@ impl Engine {
             kick: Some(kick),
         };
         let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
+        #[cfg(target_arch = "x86_64")]
+        let fused_constants = crate::fused_avx2::FusedConstants {
+            kick_dt: kick.0,
+            m: kick.1,
+            l: shared.l,
+            h_mid_inv: shared.h_mid_inv,
+            h1: shared.h1,
+            dt: shared.dt,
+        };
         let mut parts: Vec<(FusedParts<'_>, (f64, Option<usize>))> = s
             .chunks_mut(KICK_CHUNK)
             .zip(v.chunks_mut(KICK_CHUNK))
@@ -615,7 +624,30 @@ impl Engine {
             let recip = &combine.recip[base..base + n];
             let radius = &combine.radius[base..base + n];
             let s_build = &shared.s_build[base..base + n];
-            for k in 0..n {
+            // groups of four disks in AVX2 lanes where the CPU has it (the same bits), the
+            // rest here
+            #[cfg(target_arch = "x86_64")]
+            let done = crate::fused_avx2::run(
+                &fused_constants,
+                crate::fused_avx2::FusedRange {
+                    layout: combine.layout,
+                    base,
+                    sums: combine.sums,
+                    recip,
+                    radius,
+                    s_build,
+                    s: &mut s[..],
+                    v: &mut v[..],
+                    omega: &mut omega[..],
+                    force: &mut force[..],
+                    torque: &mut torque[..],
+                    bodies: &mut r[..],
+                },
+                |k, d2, w| note_drift(out, base + k, d2, w),
+            );
+            #[cfg(not(target_arch = "x86_64"))]
+            let done = 0;
+            for k in done..n {
                 let p = base + k;
                 combine.combine_and_kick_with(
                     combine.entries(p),

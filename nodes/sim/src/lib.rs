@@ -17,6 +17,8 @@ pub mod engine;
 pub mod error;
 pub mod force_blocks;
 pub mod forces;
+#[cfg(target_arch = "x86_64")]
+mod fused_avx2;
 pub mod gas;
 pub mod lammps;
 pub mod neighbors;

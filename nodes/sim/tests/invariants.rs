@@ -255,3 +255,47 @@ fn a_fused_run_gives_the_bits_of_single_steps() {
         );
     }
 }
+
+#[test]
+fn a_fused_run_gives_the_bits_of_single_steps_when_no_range_is_a_multiple_of_four() {
+    // 263 disks: a range of 256 and one of 7, so that the fused pass's scalar tail after its
+    // groups of four runs in both; a dense gas with fast velocities collides, with friction
+    // and damping, in a cell compressed and sheared
+    use dem_sim::{Engine, Mat2, Vec2};
+    use rand::{RngExt, SeedableRng};
+    let spec = dem_sim::gas::GasSpec {
+        particles: 263,
+        solid_fraction: 0.55,
+        seed: 5,
+        ..dem_sim::gas::GasSpec::default()
+    };
+    let (mut particles, cell) = spec.generate().unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    for (v, w) in particles.v.iter_mut().zip(particles.omega.iter_mut()) {
+        *v = Vec2::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5) * 0.5;
+        *w = rng.random::<f64>() - 0.5;
+    }
+    let kn = 1e3;
+    let dt = 0.05 * (particles.min_mass() / kn).sqrt();
+    let start = state(particles, cell, law(kn, 0.3, 0.5), dt);
+    let l = Mat2::new(-2e-2, 1e-2, 0.0, -2e-2);
+    let mut stepped = start.clone();
+    let mut e = Engine::new();
+    for _ in 0..400 {
+        e.step(&mut stepped, &l).unwrap();
+    }
+    assert!(stepped.neighbors.contacts() > 0, "the gas collides");
+    for team in [1, 2] {
+        let mut fused = start.clone();
+        let mut e = Engine::new();
+        e.use_team(team).unwrap();
+        for k in [3, 20, 77, 300] {
+            e.run(&mut fused, &l, k).unwrap();
+        }
+        assert_eq!(
+            checkpoint::digest(&fused),
+            checkpoint::digest(&stepped),
+            "team of {team}"
+        );
+    }
+}
