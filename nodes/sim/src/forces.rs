@@ -94,6 +94,12 @@ use crate::particles::Particles;
 pub(crate) trait SumEntries: Copy {
     /// The entries of pair `k`, `p`.
     fn of(self, k: usize, p: Pair) -> [usize; 2];
+
+    /// The entries of the [`LANES`] pairs `k..k + LANES`, `p`.
+    #[inline(always)]
+    fn batch(self, k: usize, p: &[Pair]) -> [[usize; 2]; LANES] {
+        std::array::from_fn(|l| self.of(k + l, p[l]))
+    }
 }
 
 /// Sums indexed by disk: pair `(i, j)` adds to entries `i` and `j`.
@@ -117,6 +123,13 @@ impl SumEntries for BySlot<'_> {
     fn of(self, k: usize, _: Pair) -> [usize; 2] {
         let s = self.0[k];
         [s[0] as usize, s[1] as usize]
+    }
+
+    #[inline(always)]
+    fn batch(self, k: usize, _: &[Pair]) -> [[usize; 2]; LANES] {
+        // one bounds check for the batch
+        let s = &self.0[k..k + LANES];
+        std::array::from_fn(|l| [s[l][0] as usize, s[l][1] as usize])
     }
 }
 

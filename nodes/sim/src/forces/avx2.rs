@@ -198,14 +198,21 @@ impl Kernel<'_> {
         let mut worst = WorstOverlap::default();
         let (mut lane_ratio, mut lane_batch) = (_mm256_setzero_pd(), _mm256_setzero_pd());
         let full = pairs.len() / LANES * LANES;
-        for k in (0..full).step_by(LANES) {
+        let mut ut_batches = ut.as_deref_mut().map(|u| u[..full].chunks_exact_mut(LANES));
+        for (batch, ((p4, fnorm4), ftan4)) in pairs[..full]
+            .chunks_exact(LANES)
+            .zip(fnorm[..full].chunks_exact_mut(LANES))
+            .zip(ftan[..full].chunks_exact_mut(LANES))
+            .enumerate()
+        {
+            let k = batch * LANES;
             let b = PairState {
-                pairs: &pairs[k..k + LANES],
-                ut: ut.as_deref_mut().map(|u| &mut u[k..k + LANES]),
-                fnorm: &mut fnorm[k..k + LANES],
-                ftan: &mut ftan[k..k + LANES],
+                pairs: p4,
+                ut: ut_batches.as_mut().and_then(Iterator::next),
+                fnorm: fnorm4,
+                ftan: ftan4,
             };
-            let entries: [[usize; 2]; LANES] = std::array::from_fn(|l| at.of(k + l, pairs[k + l]));
+            let entries = at.batch(k, p4);
             let ratio = {
                 let inp = self.inp;
                 let p = [b.pairs[0], b.pairs[1], b.pairs[2], b.pairs[3]];
