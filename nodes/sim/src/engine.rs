@@ -543,7 +543,8 @@ impl Engine {
             for k in 0..s.len() {
                 let p = chunk * KICK_CHUNK + k;
                 let d2 = shared.kick_and_drift(
-                    p,
+                    shared.recip[p],
+                    shared.s_build[p],
                     force[p],
                     torque[p],
                     &mut s[k],
@@ -658,7 +659,7 @@ impl Engine {
                     &mut force[k],
                     &mut torque[k],
                 );
-                let d2 = shared.kick_and_drift_with(
+                let d2 = shared.kick_and_drift(
                     recip[k],
                     s_build[k],
                     force[k],
@@ -811,29 +812,13 @@ impl<'a> DriftInputs<'a> {
         }
     }
 
-    /// First half kick, drift and body refresh of disk `p` (net force `f`, torque `t`).
-    /// Returns its squared displacement since the neighbour list was built.
+    /// First half kick, drift and body refresh of a disk of reciprocal mass and moment of
+    /// inertia `[1/m, 1/I]`, position `s_build` at the last rebuild, net force `f` and torque
+    /// `t`, written on components (the operations of the matrix and vector products, in their
+    /// order). Returns its squared displacement since the neighbour list was built.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn kick_and_drift(
-        &self,
-        p: usize,
-        f: Vec2,
-        t: f64,
-        s: &mut Vec2,
-        v: &mut Vec2,
-        omega: &mut f64,
-        body: &mut Body,
-    ) -> f64 {
-        self.kick_and_drift_with(self.recip[p], self.s_build[p], f, t, s, v, omega, body)
-    }
-
-    /// [`DriftInputs::kick_and_drift`] of a disk of reciprocal mass and moment of inertia
-    /// `[1/m, 1/I]` and position `s_build` at the last rebuild, written on components (the
-    /// operations of the matrix and vector products, in their order).
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn kick_and_drift_with(
         &self,
         [inv_m, inv_i]: [f64; 2],
         s_build: Vec2,

@@ -3,7 +3,7 @@
 //! lane of a 256-bit AVX2 register, on x86-64 CPUs that have AVX2.
 //!
 //! Every lane performs exactly the IEEE operations of the scalar per-disk code in
-//! `engine.rs` (`combine_and_kick_with` followed by `kick_and_drift_with`), in the same order:
+//! `engine.rs` (`combine_and_kick_with` followed by `kick_and_drift`), in the same order:
 //! products and sums of the matrix-vector products component by component, no fused
 //! multiply-add (none is enabled). Each disk's force sums are added from its block entries one
 //! by one, in block order, as in the scalar code. The results are therefore bit-identical to
@@ -14,9 +14,10 @@ use std::arch::x86_64::*;
 use crate::cell::{Mat2, Vec2};
 use crate::force_blocks::ForceBlocks;
 use crate::forces::{Accumulated, Body};
+use crate::simd::{WIDTH, load, load_split, neg, store, store_split, transpose};
 
 /// Disks per group: one AVX2 register of doubles.
-pub(crate) const GROUP: usize = 4;
+pub(crate) const GROUP: usize = WIDTH;
 
 /// What every disk of the fused pass reads besides its own state: the second half kick of
 /// the ending step (`kick_dt`, `M = (I + dt/2 L)^-1`) and the first half of the next
@@ -79,73 +80,6 @@ pub(crate) fn run(
     // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of a
     // `target_feature(enable = "avx2")` function.
     unsafe { groups(c, r, each) }
-}
-
-/// Two registers of interleaved `[x0, y0, x1, y1]`, `[x2, y2, x3, y3]` into `[x0..x3]` and
-/// `[y0..y3]` (moves bits only).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn deinterleave(a: __m256d, b: __m256d) -> (__m256d, __m256d) {
-    // per 128-bit half: [x0, x2 | x1, x3] and [y0, y2 | y1, y3], then reorder the quarters
-    let x = _mm256_unpacklo_pd(a, b);
-    let y = _mm256_unpackhi_pd(a, b);
-    (
-        _mm256_permute4x64_pd::<0b11_01_10_00>(x),
-        _mm256_permute4x64_pd::<0b11_01_10_00>(y),
-    )
-}
-
-/// The inverse of [`deinterleave`].
-#[inline]
-#[target_feature(enable = "avx2")]
-fn interleave(x: __m256d, y: __m256d) -> (__m256d, __m256d) {
-    let x = _mm256_permute4x64_pd::<0b11_01_10_00>(x);
-    let y = _mm256_permute4x64_pd::<0b11_01_10_00>(y);
-    (_mm256_unpacklo_pd(x, y), _mm256_unpackhi_pd(x, y))
-}
-
-/// Four doubles from `src[0..4]`.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn load4(src: &[f64]) -> __m256d {
-    assert!(src.len() >= GROUP);
-    // SAFETY: `src` holds at least 4 doubles (asserted); unaligned loads are allowed.
-    unsafe { _mm256_loadu_pd(src.as_ptr()) }
-}
-
-/// Four doubles into `dst[0..4]`.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn store4(dst: &mut [f64], v: __m256d) {
-    assert!(dst.len() >= GROUP);
-    // SAFETY: `dst` holds at least 4 writable doubles (asserted); unaligned stores are allowed.
-    unsafe { _mm256_storeu_pd(dst.as_mut_ptr(), v) }
-}
-
-/// The `x` and `y` of four consecutive vectors (`src` at least 4 long).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn load_vec2(src: &[Vec2]) -> (__m256d, __m256d) {
-    assert!(src.len() >= GROUP);
-    // SAFETY: `Vec2` is two contiguous doubles, so 4 of them are 8 readable doubles (asserted
-    // length); unaligned loads are allowed.
-    let p = src.as_ptr().cast::<f64>();
-    let (a, b) = unsafe { (_mm256_loadu_pd(p), _mm256_loadu_pd(p.add(4))) };
-    deinterleave(a, b)
-}
-
-/// Writes four consecutive vectors from their `x` and `y` (`dst` at least 4 long).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn store_vec2(dst: &mut [Vec2], x: __m256d, y: __m256d) {
-    assert!(dst.len() >= GROUP);
-    let (a, b) = interleave(x, y);
-    // SAFETY: as in `load_vec2`, 8 writable doubles.
-    let p = dst.as_mut_ptr().cast::<f64>();
-    unsafe {
-        _mm256_storeu_pd(p, a);
-        _mm256_storeu_pd(p.add(4), b);
-    }
 }
 
 /// The four entries of a 2x2 matrix, each broadcast.
@@ -228,44 +162,44 @@ fn groups(c: &FusedConstants, r: FusedRange<'_>, mut each: impl FnMut(usize, f64
             }
             (fx[q], fy[q], fts[q]) = (sum.force.x, sum.force.y, sum.ft_sum);
         }
-        let (fx, fy, fts) = (load4(&fx), load4(&fy), load4(&fts));
+        let (fx, fy, fts) = (load(&fx), load(&fy), load(&fts));
         // t = -R * ft_sum
-        let neg_radius = _mm256_xor_pd(load4(&radius[range.clone()]), splat(-0.0));
+        let neg_radius = neg(load(&radius[range.clone()]));
         let t = mul(neg_radius, fts);
-        store_vec2(&mut force[range.clone()], fx, fy);
-        store4(&mut torque[range.clone()], t);
-        let (inv_m, inv_i) = load_vec2_pairs(&recip[range.clone()]);
+        store_split(&mut force[range.clone()], fx, fy);
+        store(&mut torque[range.clone()], t);
+        let (inv_m, inv_i) = load_split(&recip[range.clone()]);
         // second half kick: v <- M (v + F (0.5 dt / m)), omega += 0.5 dt t / I
-        let (vx, vy) = load_vec2(&v[range.clone()]);
+        let (vx, vy) = load_split(&v[range.clone()]);
         let k = mul(half_kick, inv_m);
         let (wx, wy) = (add(vx, mul(fx, k)), add(vy, mul(fy, k)));
         let (vx, vy) = times(&m, wx, wy);
-        let w = add(load4(&omega[range.clone()]), mul(mul(half_kick, t), inv_i));
+        let w = add(load(&omega[range.clone()]), mul(mul(half_kick, t), inv_i));
         // first half kick of the next step: v + (F / m - L v) 0.5 dt, omega += 0.5 dt t / I
         let (lvx, lvy) = times(&l, vx, vy);
         let vkx = add(vx, mul(sub(mul(fx, inv_m), lvx), half_dt));
         let vky = add(vy, mul(sub(mul(fy, inv_m), lvy), half_dt));
         let w = add(w, mul(mul(half_dt, t), inv_i));
-        store_vec2(&mut v[range.clone()], vkx, vky);
-        store4(&mut omega[range.clone()], w);
+        store_split(&mut v[range.clone()], vkx, vky);
+        store(&mut omega[range.clone()], w);
         // drift: s += (H_mid^-1 v) dt, then r = H1 s
-        let (sx, sy) = load_vec2(&s[range.clone()]);
+        let (sx, sy) = load_split(&s[range.clone()]);
         let (dsx, dsy) = times(&h, vkx, vky);
         let (sx, sy) = (add(sx, mul(dsx, dt)), add(sy, mul(dsy, dt)));
-        store_vec2(&mut s[range.clone()], sx, sy);
+        store_split(&mut s[range.clone()], sx, sy);
         let (rx, ry) = times(&h1, sx, sy);
         // squared displacement since the last rebuild: |H1 (s - s_build)|^2
-        let (bx, by) = load_vec2(&s_build[range.clone()]);
+        let (bx, by) = load_split(&s_build[range.clone()]);
         let (ex, ey) = times(&h1, sub(sx, bx), sub(sy, by));
         let d2 = add(mul(ex, ex), mul(ey, ey));
         // bodies: [r, v] of each disk as one row, then its spin
         let (mut rows, mut spins, mut d2s) = ([[0.0; 4]; GROUP], [0.0; GROUP], [0.0; GROUP]);
         let cols = transpose([rx, ry, vkx, vky]);
         for (row, col) in rows.iter_mut().zip(cols) {
-            store4(row, col);
+            store(row, col);
         }
-        store4(&mut spins, w);
-        store4(&mut d2s, d2);
+        store(&mut spins, w);
+        store(&mut d2s, d2);
         for (q, body) in bodies[range].iter_mut().enumerate() {
             let [x, y, vx, vy] = rows[q];
             body.r = Vec2::new(x, y);
@@ -275,33 +209,4 @@ fn groups(c: &FusedConstants, r: FusedRange<'_>, mut each: impl FnMut(usize, f64
         }
     }
     full
-}
-
-/// `[a, b]` pairs of four disks into `[a0..a3]` and `[b0..b3]`.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn load_vec2_pairs(src: &[[f64; 2]]) -> (__m256d, __m256d) {
-    assert!(src.len() >= GROUP);
-    // SAFETY: `[f64; 2]` is two contiguous doubles, so 4 of them are 8 readable doubles
-    // (asserted length); unaligned loads are allowed.
-    let p = src.as_ptr().cast::<f64>();
-    let (a, b) = unsafe { (_mm256_loadu_pd(p), _mm256_loadu_pd(p.add(4))) };
-    deinterleave(a, b)
-}
-
-/// Transposes four registers of four doubles (moves bits only): `out[q]` holds lane `q` of
-/// each input, in input order.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn transpose(r: [__m256d; 4]) -> [__m256d; 4] {
-    let t0 = _mm256_unpacklo_pd(r[0], r[1]);
-    let t1 = _mm256_unpackhi_pd(r[0], r[1]);
-    let t2 = _mm256_unpacklo_pd(r[2], r[3]);
-    let t3 = _mm256_unpackhi_pd(r[2], r[3]);
-    [
-        _mm256_permute2f128_pd::<0x20>(t0, t2),
-        _mm256_permute2f128_pd::<0x20>(t1, t3),
-        _mm256_permute2f128_pd::<0x31>(t0, t2),
-        _mm256_permute2f128_pd::<0x31>(t1, t3),
-    ]
 }

@@ -29,6 +29,8 @@ pub mod probe;
 pub mod probe_trace;
 pub mod programme;
 pub mod scene;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 pub mod stability;
 pub mod stability_probe;
 pub mod stress;

@@ -10,6 +10,7 @@ use std::arch::x86_64::*;
 
 use super::batch::{PairState, add_pair};
 use super::{Accumulated, Body, Kernel, LANES, SumEntries, WorstOverlap};
+use crate::simd::{load, neg, store, transpose};
 
 /// `[x, y, v_x, v_y]` of a disk (one 256-bit load).
 #[inline]
@@ -28,22 +29,6 @@ fn tail(b: &Body) -> __m256d {
     unsafe { _mm256_loadu_pd((b as *const Body).cast::<f64>().add(3)) }
 }
 
-/// Transposes four rows of four doubles into four columns (exact: moves bits only).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn transpose(r: [__m256d; 4]) -> [__m256d; 4] {
-    let t0 = _mm256_unpacklo_pd(r[0], r[1]);
-    let t1 = _mm256_unpackhi_pd(r[0], r[1]);
-    let t2 = _mm256_unpacklo_pd(r[2], r[3]);
-    let t3 = _mm256_unpackhi_pd(r[2], r[3]);
-    [
-        _mm256_permute2f128_pd::<0x20>(t0, t2),
-        _mm256_permute2f128_pd::<0x20>(t1, t3),
-        _mm256_permute2f128_pd::<0x31>(t0, t2),
-        _mm256_permute2f128_pd::<0x31>(t1, t3),
-    ]
-}
-
 /// Lane-wise `f64::max` (IEEE maxNum): a NaN operand yields the other one.
 #[inline]
 #[target_feature(enable = "avx2")]
@@ -51,32 +36,6 @@ fn max_num(a: __m256d, b: __m256d) -> __m256d {
     // vmaxpd returns its second operand when either is NaN; keep `a` where `b` is NaN
     let m = _mm256_max_pd(a, b);
     _mm256_blendv_pd(m, a, _mm256_cmp_pd::<_CMP_UNORD_Q>(b, b))
-}
-
-/// Lane-wise negation (flips the sign bit, as scalar `-x`).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn neg(a: __m256d) -> __m256d {
-    _mm256_xor_pd(a, _mm256_set1_pd(-0.0))
-}
-
-/// The first four doubles of `src` (at least 4 long) into a register.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn load(src: &[f64]) -> __m256d {
-    assert!(src.len() >= LANES);
-    // SAFETY: `src` holds at least 4 doubles (asserted); unaligned loads are allowed.
-    unsafe { _mm256_loadu_pd(src.as_ptr()) }
-}
-
-/// A register into the first four doubles of `dst` (at least 4 long).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn store(dst: &mut [f64], v: __m256d) {
-    assert!(dst.len() >= LANES);
-    // SAFETY: `dst` holds at least 4 writable doubles (asserted); unaligned stores are
-    // allowed.
-    unsafe { _mm256_storeu_pd(dst.as_mut_ptr(), v) }
 }
 
 /// `[force.x, force.y, ft_sum, pad]` of a disk's sums.
