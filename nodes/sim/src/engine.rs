@@ -158,6 +158,10 @@ pub struct Engine {
     /// The persistent thread team of the step's passes, if one was asked for
     /// ([`Engine::use_team`]); without one the passes go to the current rayon pool.
     team: Option<Arc<Team>>,
+    /// Runs the pair loop and the fused pass of [`Engine::run`] with the portable scalar loops
+    /// even where the CPU has AVX2. Both give the same bits: this is for tests and timing
+    /// comparisons.
+    pub scalar_only: bool,
 }
 
 impl Engine {
@@ -315,7 +319,11 @@ impl Engine {
         let block = layout.block_pairs().max(1);
         self.acc.resize(layout.buffer_len(), Accumulated::default());
         let particles_ref: &Particles = particles;
-        let pair_loop = PairLoop::fastest();
+        let pair_loop = if self.scalar_only {
+            PairLoop::Scalar
+        } else {
+            PairLoop::fastest()
+        };
         let block_forces = |b: usize, (acc, pairs, slots, ut, fnorm, ftan): &mut BlockParts<'_>| {
             acc.fill(Accumulated::default());
             let mut w = contact_forces_add_by_slot(
@@ -588,6 +596,7 @@ impl Engine {
             kick: Some(kick),
         };
         let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
+        let scalar_only = self.scalar_only;
         #[cfg(target_arch = "x86_64")]
         let fused_constants = crate::fused_avx2::FusedConstants {
             kick_dt: kick.0,
@@ -629,6 +638,7 @@ impl Engine {
             // rest here
             #[cfg(target_arch = "x86_64")]
             let done = crate::fused_avx2::run(
+                !scalar_only,
                 &fused_constants,
                 crate::fused_avx2::FusedRange {
                     layout: combine.layout,

@@ -66,15 +66,16 @@ pub(crate) struct FusedRange<'a> {
 }
 
 /// Runs the fused pass on the full groups of four disks of `r` (all slices as long as `r.s`)
-/// if the CPU has AVX2, and returns the squared displacements since the last rebuild of
-/// those disks, in disk order, through `each(k, d2, omega)`; returns the number of disks done
-/// (0 without AVX2: the caller's scalar loop does them all).
+/// if `enabled` and the CPU has AVX2, and returns the squared displacements since the last
+/// rebuild of those disks, in disk order, through `each(k, d2, omega)`; returns the number of
+/// disks done (0 if not enabled or without AVX2: the caller's scalar loop does them all).
 pub(crate) fn run(
+    enabled: bool,
     c: &FusedConstants,
     r: FusedRange<'_>,
     each: impl FnMut(usize, f64, f64),
 ) -> usize {
-    if !std::arch::is_x86_feature_detected!("avx2") {
+    if !enabled || !std::arch::is_x86_feature_detected!("avx2") {
         return 0;
     }
     // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of a

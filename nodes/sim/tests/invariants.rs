@@ -285,6 +285,19 @@ fn a_fused_run_gives_the_bits_of_single_steps_when_no_range_is_a_multiple_of_fou
         e.step(&mut stepped, &l).unwrap();
     }
     assert!(stepped.neighbors.contacts() > 0, "the gas collides");
+    // the scalar loops everywhere (the reference where the CPU lacks AVX2), stepped and run
+    let mut scalar = start.clone();
+    let mut e = Engine::new();
+    e.scalar_only = true;
+    for _ in 0..200 {
+        e.step(&mut scalar, &l).unwrap();
+    }
+    e.run(&mut scalar, &l, 200).unwrap();
+    assert_eq!(
+        checkpoint::digest(&scalar),
+        checkpoint::digest(&stepped),
+        "scalar loops"
+    );
     for team in [1, 2] {
         let mut fused = start.clone();
         let mut e = Engine::new();
@@ -296,6 +309,41 @@ fn a_fused_run_gives_the_bits_of_single_steps_when_no_range_is_a_multiple_of_fou
             checkpoint::digest(&fused),
             checkpoint::digest(&stepped),
             "team of {team}"
+        );
+    }
+}
+
+#[test]
+fn the_scalar_loops_give_the_bits_of_the_avx2_ones() {
+    // the deforming packing with rebuilds, kinetic checks inside the runs, stepped and run,
+    // on one thread and on a team of two: `Engine::scalar_only` against the default (the
+    // AVX2 pair loop and fused pass where the CPU has them)
+    let l = dem_sim::Mat2::new(-2e-3, 1e-3, 0.0, 2e-3) / deforming_lab().scale.time_unit();
+    let go = |scalar_only: bool, team: usize| {
+        let mut s = deforming_lab().sim;
+        let mut e = dem_sim::Engine::new();
+        e.limits.check_every = 7;
+        e.scalar_only = scalar_only;
+        e.use_team(team).unwrap();
+        for _ in 0..150 {
+            e.step(&mut s, &l).unwrap();
+        }
+        for k in [1, 20, 19, 137, 300] {
+            e.run(&mut s, &l, k).unwrap();
+        }
+        assert!(
+            s.neighbors.builds >= 2,
+            "only {} builds",
+            s.neighbors.builds
+        );
+        checkpoint::digest(&s)
+    };
+    let reference = go(true, 1);
+    for (scalar_only, team) in [(false, 1), (false, 2), (true, 2)] {
+        assert_eq!(
+            go(scalar_only, team),
+            reference,
+            "scalar only {scalar_only}, team of {team}"
         );
     }
 }

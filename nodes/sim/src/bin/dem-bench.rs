@@ -90,6 +90,10 @@ struct Args {
     /// member `t` to core `t mod cores`, the stepping thread to the first core).
     #[arg(long)]
     pin: bool,
+    /// Run the pair loop and the per-disk passes with the portable scalar loops even where
+    /// the CPU has AVX2 (`Engine::scalar_only`; the same bits).
+    #[arg(long)]
+    scalar_only: bool,
     /// Tile the packing K x K periodically (N -> K^2 N).
     #[arg(long, default_value_t = 1)]
     replicate: usize,
@@ -141,6 +145,7 @@ struct Args {
 
 /// Gives `engine` the team of `--parallel team` (bound to cores with `--pin`).
 fn give_team(args: &Args, engine: &mut Engine) -> Result<()> {
+    engine.scalar_only = args.scalar_only;
     ensure!(
         !args.pin || args.parallel == "team",
         "--pin binds the threads of a team: it needs --parallel team"
@@ -288,6 +293,7 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
                     let own = pool(1)?;
                     own.install(|| {
                         let mut e = Engine::new();
+                        e.scalar_only = args.scalar_only;
                         timed_run(args, &mut e, &mut s, l, args.warmup)?;
                         let (mut alone, mut together) = ((0, 0.0), 0.0);
                         let mut per_block = Vec::new();
@@ -536,7 +542,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.steps as f64 / rebuilds.max(1) as f64
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"scalar_only\":{},\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
         args.steps,
         args.threads,
         args.parallel,
@@ -552,6 +558,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.deform,
         num(pairs),
         args.forces_only,
+        args.scalar_only,
         num(args.mu),
         num(args.zeta),
         dem_sim::checkpoint::digest(&state),
