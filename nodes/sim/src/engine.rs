@@ -661,7 +661,7 @@ impl Engine {
             for k in done..n {
                 let p = base + k;
                 combine.combine_and_kick_with(
-                    combine.entries(p),
+                    combine.net(p),
                     radius[k],
                     recip[k],
                     &mut v[k],
@@ -910,7 +910,7 @@ impl CombineInputs<'_> {
         torque: &mut f64,
     ) {
         self.combine_and_kick_with(
-            self.entries(p),
+            self.net(p),
             self.radius[p],
             self.recip[p],
             v,
@@ -920,23 +920,23 @@ impl CombineInputs<'_> {
         );
     }
 
-    /// Disk `p`'s entries in the blocks' sums (none before any force pass).
+    /// Disk `p`'s net sums from the blocks' buffers (zero before any force pass).
     #[inline(always)]
-    fn entries(&self, p: usize) -> &[u32] {
+    fn net(&self, p: usize) -> Accumulated {
         match self.layout {
-            Some(layout) => layout.entries(p),
-            None => &[],
+            Some(layout) => layout.disk_sum(self.sums, p),
+            None => Accumulated::default(),
         }
     }
 
-    /// [`CombineInputs::combine_and_kick`] of a disk of entries `entries`, radius `radius` and
+    /// [`CombineInputs::combine_and_kick`] of a disk of net sums `sum`, radius `radius` and
     /// `[1/m, 1/I]`, written on components (the operations of the matrix and vector products,
     /// in their order).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn combine_and_kick_with(
         &self,
-        entries: &[u32],
+        sum: Accumulated,
         radius: f64,
         [inv_m, inv_i]: [f64; 2],
         v: &mut Vec2,
@@ -944,16 +944,6 @@ impl CombineInputs<'_> {
         force: &mut Vec2,
         torque: &mut f64,
     ) {
-        let mut sum = Accumulated::default();
-        let mut entries = entries.iter();
-        if let Some(&first) = entries.next() {
-            sum = self.sums[first as usize];
-        }
-        for &e in entries {
-            let a = &self.sums[e as usize];
-            sum.force += a.force;
-            sum.ft_sum += a.ft_sum;
-        }
         let t = -radius * sum.ft_sum;
         *force = sum.force;
         *torque = t;

@@ -13,6 +13,7 @@
 //! block's buffer, where each block's buffer starts in one flat buffer, and the entries of every
 //! disk.
 
+use crate::forces::Accumulated;
 use crate::neighbors::Pair;
 
 /// Default number of blocks of the force pass (fewer when the list has fewer pairs). The count
@@ -154,6 +155,24 @@ impl ForceBlocks {
     #[inline]
     pub fn entries(&self, k: usize) -> &[u32] {
         &self.entries[self.disk_start[k]..self.disk_start[k + 1]]
+    }
+
+    /// Disk `k`'s net sums from the blocks' buffers `sums` (the flat buffer): its first entry
+    /// as it is, then the others added in block order (zero for a disk no pair touches). This
+    /// order is part of the arithmetic: every pass that combines the forces uses it.
+    #[inline(always)]
+    pub fn disk_sum(&self, sums: &[Accumulated], k: usize) -> Accumulated {
+        let mut entries = self.entries(k).iter();
+        let Some(&first) = entries.next() else {
+            return Accumulated::default();
+        };
+        let mut sum = sums[first as usize];
+        for &e in entries {
+            let a = &sums[e as usize];
+            sum.force += a.force;
+            sum.ft_sum += a.ft_sum;
+        }
+        sum
     }
 }
 

@@ -147,20 +147,10 @@ fn groups(c: &FusedConstants, r: FusedRange<'_>, mut each: impl FnMut(usize, f64
         // the net force and sum of tangential forces of each disk, entry by entry
         let (mut fx, mut fy, mut fts) = ([0.0; GROUP], [0.0; GROUP], [0.0; GROUP]);
         for (q, k) in range.clone().enumerate() {
-            let mut sum = Accumulated::default();
-            let entries = match layout {
-                Some(layout) => layout.entries(base + k),
-                None => &[],
+            let sum = match layout {
+                Some(layout) => layout.disk_sum(sums, base + k),
+                None => Accumulated::default(),
             };
-            let mut it = entries.iter();
-            if let Some(&first) = it.next() {
-                sum = sums[first as usize];
-            }
-            for &e in it {
-                let a = &sums[e as usize];
-                sum.force += a.force;
-                sum.ft_sum += a.ft_sum;
-            }
             (fx[q], fy[q], fts[q]) = (sum.force.x, sum.force.y, sum.ft_sum);
         }
         let (fx, fy, fts) = (load(&fx), load(&fy), load(&fts));
