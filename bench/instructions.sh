@@ -6,7 +6,8 @@
 #   runs `COMMAND_PREFIX... N` for N = STEPS_A and STEPS_B (the prefix must end with the
 #   argument that takes the step count) and prints one JSON line with the instructions per
 #   step: (Ir(STEPS_B) - Ir(STEPS_A)) / (STEPS_B - STEPS_A), which leaves out start-up and
-#   file reading.
+#   file reading. valgrind runs no AVX-512 and hides it from the program, so dem-bench counts
+#   its AVX2 loops here even on a CPU where it would run the AVX-512VL ones.
 # examples (D=../shared/bench):
 #   bench/instructions.sh 200 400 target/release/dem-bench --data $D/dense5600.data --run-steps 20 --steps
 #   bench/instructions.sh 100 200 sh bench/lammps/run.sh $D/dense5600.data

@@ -158,16 +158,27 @@ pub struct Engine {
     /// The persistent thread team of the step's passes, if one was asked for
     /// ([`Engine::use_team`]); without one the passes go to the current rayon pool.
     team: Option<Arc<Team>>,
-    /// Runs the pair loop and the fused pass of [`Engine::run`] with the portable scalar loops
-    /// even where the CPU has AVX2. Both give the same bits: this is for tests and timing
-    /// comparisons.
-    pub scalar_only: bool,
+    /// The code of the pair loop and of the fused pass of [`Engine::run`]: `None` (the
+    /// default) runs the fastest the CPU has ([`PairLoop::fastest`]); `Some` one of them
+    /// (one the CPU lacks falls back to the fastest it has). All give the same bits: the choice
+    /// is for tests and timing comparisons.
+    pub loops: Option<PairLoop>,
 }
 
 impl Engine {
     /// An engine with default blow-up limits.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// The pair loop and fused-pass code this engine runs: [`Engine::loops`] if the CPU has
+    /// it, else (or if unset) the fastest the CPU has.
+    pub fn loops_in_use(&self) -> PairLoop {
+        match self.loops {
+            None => PairLoop::fastest(),
+            Some(l) if l.is_available() => l,
+            Some(_) => PairLoop::fastest(),
+        }
     }
 
     /// Runs the step's three parallel passes (kick and drift, contact forces, force
@@ -319,11 +330,7 @@ impl Engine {
         let block = layout.block_pairs().max(1);
         self.acc.resize(layout.buffer_len(), Accumulated::default());
         let particles_ref: &Particles = particles;
-        let pair_loop = if self.scalar_only {
-            PairLoop::Scalar
-        } else {
-            PairLoop::fastest()
-        };
+        let pair_loop = self.loops_in_use();
         let block_forces = |b: usize, (acc, pairs, slots, ut, fnorm, ftan): &mut BlockParts<'_>| {
             acc.fill(Accumulated::default());
             let mut w = contact_forces_add_by_slot(
@@ -596,7 +603,7 @@ impl Engine {
             kick: Some(kick),
         };
         let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
-        let scalar_only = self.scalar_only;
+        let loops = self.loops_in_use();
         #[cfg(target_arch = "x86_64")]
         let fused_constants = crate::fused_avx2::FusedConstants {
             kick_dt: kick.0,
@@ -638,7 +645,7 @@ impl Engine {
             // rest here
             #[cfg(target_arch = "x86_64")]
             let done = crate::fused_avx2::run(
-                !scalar_only,
+                loops,
                 &fused_constants,
                 crate::fused_avx2::FusedRange {
                     layout: combine.layout,

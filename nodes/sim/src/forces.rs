@@ -30,7 +30,9 @@
 //! evaluates the pairs in batches of [`LANES`], one pair per SIMD lane; elsewhere it runs the
 //! scalar loop (see [`PairLoop`]). Every lane does the scalar kernel's IEEE operations in the
 //! same order, and the per-disk sums are added pair by pair in list order, so both loops give
-//! the same bits.
+//! the same bits. Where the CPU also has AVX-512F and AVX-512VL, the batched loop is the same
+//! source compiled with those features ([`PairLoop::BatchedAvx512Vl`]): the same 256-bit
+//! operations with 32 vector registers instead of 16.
 
 use rayon::prelude::*;
 
@@ -52,6 +54,9 @@ pub enum PairLoop {
     Scalar,
     /// Batches of [`LANES`] pairs with AVX2 intrinsics (x86-64 CPUs that have AVX2).
     BatchedAvx2,
+    /// The same batches compiled for AVX-512F and AVX-512VL as well (x86-64 CPUs that have
+    /// them): 32 vector registers instead of 16, still 256 bits wide.
+    BatchedAvx512Vl,
 }
 
 impl PairLoop {
@@ -60,16 +65,49 @@ impl PairLoop {
         match self {
             PairLoop::Scalar => true,
             PairLoop::BatchedAvx2 => avx2_detected(),
+            PairLoop::BatchedAvx512Vl => avx512vl_detected(),
+        }
+    }
+
+    /// Every implementation, the portable one first.
+    pub const ALL: [PairLoop; 3] = [
+        PairLoop::Scalar,
+        PairLoop::BatchedAvx2,
+        PairLoop::BatchedAvx512Vl,
+    ];
+
+    /// The name of `--pair-loop` options and JSON summaries: `scalar`, `avx2`, `avx512vl`.
+    pub fn name(self) -> &'static str {
+        match self {
+            PairLoop::Scalar => "scalar",
+            PairLoop::BatchedAvx2 => "avx2",
+            PairLoop::BatchedAvx512Vl => "avx512vl",
         }
     }
 
     /// The fastest implementation the current CPU runs.
     pub fn fastest() -> Self {
-        if avx2_detected() {
+        if avx512vl_detected() {
+            PairLoop::BatchedAvx512Vl
+        } else if avx2_detected() {
             PairLoop::BatchedAvx2
         } else {
             PairLoop::Scalar
         }
+    }
+}
+
+/// Whether the CPU supports AVX2, AVX-512F and AVX-512VL (false on other architectures).
+fn avx512vl_detected() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        avx2_detected()
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -492,7 +530,7 @@ fn add_into<S: SumEntries>(
         clear_history(ut);
     }
     #[cfg(target_arch = "x86_64")]
-    if which == PairLoop::BatchedAvx2 {
+    if which != PairLoop::Scalar {
         let kernel = Kernel::new(inp, particles);
         let s = batch::PairState {
             pairs,
@@ -501,10 +539,10 @@ fn add_into<S: SumEntries>(
             ftan: &mut *ftan,
         };
         let done = match (frictional, kernel.damped) {
-            (true, true) => batch::dispatch_avx2::<true, true, S>(&kernel, s, acc, at),
-            (true, false) => batch::dispatch_avx2::<true, false, S>(&kernel, s, acc, at),
-            (false, true) => batch::dispatch_avx2::<false, true, S>(&kernel, s, acc, at),
-            (false, false) => batch::dispatch_avx2::<false, false, S>(&kernel, s, acc, at),
+            (true, true) => batch::dispatch::<true, true, S>(which, &kernel, s, acc, at),
+            (true, false) => batch::dispatch::<true, false, S>(which, &kernel, s, acc, at),
+            (false, true) => batch::dispatch::<false, true, S>(which, &kernel, s, acc, at),
+            (false, false) => batch::dispatch::<false, false, S>(which, &kernel, s, acc, at),
         };
         if let Some(worst) = done {
             return worst;

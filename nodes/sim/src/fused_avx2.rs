@@ -13,7 +13,7 @@ use std::arch::x86_64::*;
 
 use crate::cell::{Mat2, Vec2};
 use crate::force_blocks::ForceBlocks;
-use crate::forces::{Accumulated, Body};
+use crate::forces::{Accumulated, Body, PairLoop};
 use crate::simd::{WIDTH, load, load_split, neg, store, store_split, transpose};
 
 /// Disks per group: one AVX2 register of doubles.
@@ -66,21 +66,28 @@ pub(crate) struct FusedRange<'a> {
 }
 
 /// Runs the fused pass on the full groups of four disks of `r` (all slices as long as `r.s`)
-/// if `enabled` and the CPU has AVX2, and returns the squared displacements since the last
-/// rebuild of those disks, in disk order, through `each(k, d2, omega)`; returns the number of
-/// disks done (0 if not enabled or without AVX2: the caller's scalar loop does them all).
+/// with the vector code of `isa`, if the CPU has its features, and returns the squared
+/// displacements since the last rebuild of those disks, in disk order, through
+/// `each(k, d2, omega)`; returns the number of disks done (0 for [`PairLoop::Scalar`] or a
+/// CPU without the features: the caller's scalar loop does them all).
 pub(crate) fn run(
-    enabled: bool,
+    isa: PairLoop,
     c: &FusedConstants,
     r: FusedRange<'_>,
     each: impl FnMut(usize, f64, f64),
 ) -> usize {
-    if !enabled || !std::arch::is_x86_feature_detected!("avx2") {
+    if !isa.is_available() {
         return 0;
     }
-    // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of a
-    // `target_feature(enable = "avx2")` function.
-    unsafe { groups(c, r, each) }
+    match isa {
+        // SAFETY: the CPU supports AVX2, AVX-512F and AVX-512VL (`is_available` just above),
+        // the requirements of this `target_feature` function.
+        PairLoop::BatchedAvx512Vl => unsafe { groups_avx512vl(c, r, each) },
+        // SAFETY: the CPU supports AVX2 (`is_available` just above), the only requirement of
+        // a `target_feature(enable = "avx2")` function.
+        PairLoop::BatchedAvx2 => unsafe { groups_avx2(c, r, each) },
+        PairLoop::Scalar => 0,
+    }
 }
 
 /// The four entries of a 2x2 matrix, each broadcast.
@@ -101,103 +108,118 @@ fn times(m: &[__m256d; 4], x: __m256d, y: __m256d) -> (__m256d, __m256d) {
     )
 }
 
-#[target_feature(enable = "avx2")]
-fn groups(c: &FusedConstants, r: FusedRange<'_>, mut each: impl FnMut(usize, f64, f64)) -> usize {
-    let FusedRange {
-        layout,
-        base,
-        sums,
-        recip,
-        radius,
-        s_build,
-        s,
-        v,
-        omega,
-        force,
-        torque,
-        bodies,
-    } = r;
-    let n = s.len();
-    assert!(
-        [
-            recip.len(),
-            radius.len(),
-            s_build.len(),
-            v.len(),
-            omega.len()
-        ]
-        .into_iter()
-        .chain([force.len(), torque.len(), bodies.len()])
-        .all(|len| len == n),
-        "one entry per disk of the range"
-    );
-    let (add, sub, mul) = (_mm256_add_pd, _mm256_sub_pd, _mm256_mul_pd);
-    let splat = |x: f64| _mm256_set1_pd(x);
-    let (m, l, h, h1) = (
-        splat_matrix(&c.m),
-        splat_matrix(&c.l),
-        splat_matrix(&c.h_mid_inv),
-        splat_matrix(&c.h1),
-    );
-    // `0.5 * dt` of the kick and of the drift, as the scalar code's first product
-    let (half_kick, half_dt, dt) = (splat(0.5 * c.kick_dt), splat(0.5 * c.dt), splat(c.dt));
-    let full = n / GROUP * GROUP;
-    for g in (0..full).step_by(GROUP) {
-        let range = g..g + GROUP;
-        // the net force and sum of tangential forces of each disk, entry by entry
-        let (mut fx, mut fy, mut fts) = ([0.0; GROUP], [0.0; GROUP], [0.0; GROUP]);
-        for (q, k) in range.clone().enumerate() {
-            let sum = match layout {
-                Some(layout) => layout.disk_sum(sums, base + k),
-                None => Accumulated::default(),
-            };
-            (fx[q], fy[q], fts[q]) = (sum.force.x, sum.force.y, sum.ft_sum);
+/// Defines the groups loop of the fused pass under the name `$name`, compiled for the CPU
+/// features `$features`: for AVX2, and for AVX2 with AVX-512F and AVX-512VL (32 vector
+/// registers instead of 16; still 256-bit operations, the same IEEE operations and bits).
+macro_rules! fused_groups {
+    ($name:ident, $features:literal) => {
+        #[target_feature(enable = $features)]
+        fn $name(
+            c: &FusedConstants,
+            r: FusedRange<'_>,
+            mut each: impl FnMut(usize, f64, f64),
+        ) -> usize {
+            let FusedRange {
+                layout,
+                base,
+                sums,
+                recip,
+                radius,
+                s_build,
+                s,
+                v,
+                omega,
+                force,
+                torque,
+                bodies,
+            } = r;
+            let n = s.len();
+            assert!(
+                [
+                    recip.len(),
+                    radius.len(),
+                    s_build.len(),
+                    v.len(),
+                    omega.len()
+                ]
+                .into_iter()
+                .chain([force.len(), torque.len(), bodies.len()])
+                .all(|len| len == n),
+                "one entry per disk of the range"
+            );
+            let (add, sub, mul) = (_mm256_add_pd, _mm256_sub_pd, _mm256_mul_pd);
+            let splat = |x: f64| _mm256_set1_pd(x);
+            let (m, l, h, h1) = (
+                splat_matrix(&c.m),
+                splat_matrix(&c.l),
+                splat_matrix(&c.h_mid_inv),
+                splat_matrix(&c.h1),
+            );
+            // `0.5 * dt` of the kick and of the drift, as the scalar code's first product
+            let (half_kick, half_dt, dt) = (splat(0.5 * c.kick_dt), splat(0.5 * c.dt), splat(c.dt));
+            let full = n / GROUP * GROUP;
+            for g in (0..full).step_by(GROUP) {
+                let range = g..g + GROUP;
+                // the net force and sum of tangential forces of each disk, entry by entry
+                let (mut fx, mut fy, mut fts) = ([0.0; GROUP], [0.0; GROUP], [0.0; GROUP]);
+                for (q, k) in range.clone().enumerate() {
+                    let sum = match layout {
+                        Some(layout) => layout.disk_sum(sums, base + k),
+                        None => Accumulated::default(),
+                    };
+                    (fx[q], fy[q], fts[q]) = (sum.force.x, sum.force.y, sum.ft_sum);
+                }
+                let (fx, fy, fts) = (load(&fx), load(&fy), load(&fts));
+                // t = -R * ft_sum
+                let neg_radius = neg(load(&radius[range.clone()]));
+                let t = mul(neg_radius, fts);
+                store_split(&mut force[range.clone()], fx, fy);
+                store(&mut torque[range.clone()], t);
+                let (inv_m, inv_i) = load_split(&recip[range.clone()]);
+                // second half kick: v <- M (v + F (0.5 dt / m)), omega += 0.5 dt t / I
+                let (vx, vy) = load_split(&v[range.clone()]);
+                let k = mul(half_kick, inv_m);
+                let (wx, wy) = (add(vx, mul(fx, k)), add(vy, mul(fy, k)));
+                let (vx, vy) = times(&m, wx, wy);
+                let w = add(load(&omega[range.clone()]), mul(mul(half_kick, t), inv_i));
+                // first half kick of the next step: v + (F / m - L v) 0.5 dt, omega += 0.5 dt t / I
+                let (lvx, lvy) = times(&l, vx, vy);
+                let vkx = add(vx, mul(sub(mul(fx, inv_m), lvx), half_dt));
+                let vky = add(vy, mul(sub(mul(fy, inv_m), lvy), half_dt));
+                let w = add(w, mul(mul(half_dt, t), inv_i));
+                store_split(&mut v[range.clone()], vkx, vky);
+                store(&mut omega[range.clone()], w);
+                // drift: s += (H_mid^-1 v) dt, then r = H1 s
+                let (sx, sy) = load_split(&s[range.clone()]);
+                let (dsx, dsy) = times(&h, vkx, vky);
+                let (sx, sy) = (add(sx, mul(dsx, dt)), add(sy, mul(dsy, dt)));
+                store_split(&mut s[range.clone()], sx, sy);
+                let (rx, ry) = times(&h1, sx, sy);
+                // squared displacement since the last rebuild: |H1 (s - s_build)|^2
+                let (bx, by) = load_split(&s_build[range.clone()]);
+                let (ex, ey) = times(&h1, sub(sx, bx), sub(sy, by));
+                let d2 = add(mul(ex, ex), mul(ey, ey));
+                // bodies: [r, v] of each disk as one row, then its spin
+                let (mut rows, mut spins, mut d2s) =
+                    ([[0.0; 4]; GROUP], [0.0; GROUP], [0.0; GROUP]);
+                let cols = transpose([rx, ry, vkx, vky]);
+                for (row, col) in rows.iter_mut().zip(cols) {
+                    store(row, col);
+                }
+                store(&mut spins, w);
+                store(&mut d2s, d2);
+                for (q, body) in bodies[range].iter_mut().enumerate() {
+                    let [x, y, vx, vy] = rows[q];
+                    body.r = Vec2::new(x, y);
+                    body.v = Vec2::new(vx, vy);
+                    body.omega = spins[q];
+                    each(g + q, d2s[q], spins[q]);
+                }
+            }
+            full
         }
-        let (fx, fy, fts) = (load(&fx), load(&fy), load(&fts));
-        // t = -R * ft_sum
-        let neg_radius = neg(load(&radius[range.clone()]));
-        let t = mul(neg_radius, fts);
-        store_split(&mut force[range.clone()], fx, fy);
-        store(&mut torque[range.clone()], t);
-        let (inv_m, inv_i) = load_split(&recip[range.clone()]);
-        // second half kick: v <- M (v + F (0.5 dt / m)), omega += 0.5 dt t / I
-        let (vx, vy) = load_split(&v[range.clone()]);
-        let k = mul(half_kick, inv_m);
-        let (wx, wy) = (add(vx, mul(fx, k)), add(vy, mul(fy, k)));
-        let (vx, vy) = times(&m, wx, wy);
-        let w = add(load(&omega[range.clone()]), mul(mul(half_kick, t), inv_i));
-        // first half kick of the next step: v + (F / m - L v) 0.5 dt, omega += 0.5 dt t / I
-        let (lvx, lvy) = times(&l, vx, vy);
-        let vkx = add(vx, mul(sub(mul(fx, inv_m), lvx), half_dt));
-        let vky = add(vy, mul(sub(mul(fy, inv_m), lvy), half_dt));
-        let w = add(w, mul(mul(half_dt, t), inv_i));
-        store_split(&mut v[range.clone()], vkx, vky);
-        store(&mut omega[range.clone()], w);
-        // drift: s += (H_mid^-1 v) dt, then r = H1 s
-        let (sx, sy) = load_split(&s[range.clone()]);
-        let (dsx, dsy) = times(&h, vkx, vky);
-        let (sx, sy) = (add(sx, mul(dsx, dt)), add(sy, mul(dsy, dt)));
-        store_split(&mut s[range.clone()], sx, sy);
-        let (rx, ry) = times(&h1, sx, sy);
-        // squared displacement since the last rebuild: |H1 (s - s_build)|^2
-        let (bx, by) = load_split(&s_build[range.clone()]);
-        let (ex, ey) = times(&h1, sub(sx, bx), sub(sy, by));
-        let d2 = add(mul(ex, ex), mul(ey, ey));
-        // bodies: [r, v] of each disk as one row, then its spin
-        let (mut rows, mut spins, mut d2s) = ([[0.0; 4]; GROUP], [0.0; GROUP], [0.0; GROUP]);
-        let cols = transpose([rx, ry, vkx, vky]);
-        for (row, col) in rows.iter_mut().zip(cols) {
-            store(row, col);
-        }
-        store(&mut spins, w);
-        store(&mut d2s, d2);
-        for (q, body) in bodies[range].iter_mut().enumerate() {
-            let [x, y, vx, vy] = rows[q];
-            body.r = Vec2::new(x, y);
-            body.v = Vec2::new(vx, vy);
-            body.omega = spins[q];
-            each(g + q, d2s[q], spins[q]);
-        }
-    }
-    full
+    };
 }
+
+fused_groups!(groups_avx2, "avx2");
+fused_groups!(groups_avx512vl, "avx2,avx512f,avx512vl");

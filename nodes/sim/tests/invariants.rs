@@ -8,6 +8,7 @@ mod common;
 use common::*;
 use dem_servo::Targets;
 use dem_sim::checkpoint;
+use dem_sim::forces::PairLoop;
 use dem_sim::programme::{LAB_CHECKPOINT, Lab};
 use dem_sim::stress::{StressKind, stress_tensor};
 
@@ -288,7 +289,7 @@ fn a_fused_run_gives_the_bits_of_single_steps_when_no_range_is_a_multiple_of_fou
     // the scalar loops everywhere (the reference where the CPU lacks AVX2), stepped and run
     let mut scalar = start.clone();
     let mut e = Engine::new();
-    e.scalar_only = true;
+    e.loops = Some(PairLoop::Scalar);
     for _ in 0..200 {
         e.step(&mut scalar, &l).unwrap();
     }
@@ -298,9 +299,13 @@ fn a_fused_run_gives_the_bits_of_single_steps_when_no_range_is_a_multiple_of_fou
         checkpoint::digest(&stepped),
         "scalar loops"
     );
-    for team in [1, 2] {
+    for (team, loops) in [1, 2]
+        .into_iter()
+        .flat_map(|team| available_vector_loops().map(move |loops| (team, loops)))
+    {
         let mut fused = start.clone();
         let mut e = Engine::new();
+        e.loops = Some(loops);
         e.use_team(team).unwrap();
         for k in [3, 20, 77, 300] {
             e.run(&mut fused, &l, k).unwrap();
@@ -308,22 +313,35 @@ fn a_fused_run_gives_the_bits_of_single_steps_when_no_range_is_a_multiple_of_fou
         assert_eq!(
             checkpoint::digest(&fused),
             checkpoint::digest(&stepped),
-            "team of {team}"
+            "team of {team}, {loops:?}"
         );
     }
 }
 
+/// The vector loops of [`PairLoop`] this CPU runs (a note on stderr for each it lacks).
+fn available_vector_loops() -> impl Iterator<Item = PairLoop> + Clone {
+    [PairLoop::BatchedAvx2, PairLoop::BatchedAvx512Vl]
+        .into_iter()
+        .filter(|l| {
+            let ok = l.is_available();
+            if !ok {
+                eprintln!("{l:?} is not available on this CPU: not compared");
+            }
+            ok
+        })
+}
+
 #[test]
-fn the_scalar_loops_give_the_bits_of_the_avx2_ones() {
+fn the_scalar_loops_give_the_bits_of_the_vector_ones() {
     // the deforming packing with rebuilds, kinetic checks inside the runs, stepped and run,
-    // on one thread and on a team of two: `Engine::scalar_only` against the default (the
-    // AVX2 pair loop and fused pass where the CPU has them)
+    // on one thread and on a team of two: the scalar loops (`Engine::loops`) against each
+    // vector pair loop and fused pass the CPU has (AVX2, AVX-512VL)
     let l = dem_sim::Mat2::new(-2e-3, 1e-3, 0.0, 2e-3) / deforming_lab().scale.time_unit();
-    let go = |scalar_only: bool, team: usize| {
+    let go = |loops: PairLoop, team: usize| {
         let mut s = deforming_lab().sim;
         let mut e = dem_sim::Engine::new();
         e.limits.check_every = 7;
-        e.scalar_only = scalar_only;
+        e.loops = Some(loops);
         e.use_team(team).unwrap();
         for _ in 0..150 {
             e.step(&mut s, &l).unwrap();
@@ -338,12 +356,9 @@ fn the_scalar_loops_give_the_bits_of_the_avx2_ones() {
         );
         checkpoint::digest(&s)
     };
-    let reference = go(true, 1);
-    for (scalar_only, team) in [(false, 1), (false, 2), (true, 2)] {
-        assert_eq!(
-            go(scalar_only, team),
-            reference,
-            "scalar only {scalar_only}, team of {team}"
-        );
+    let reference = go(PairLoop::Scalar, 1);
+    let vector = available_vector_loops().flat_map(|l| [(l, 1), (l, 2)]);
+    for (loops, team) in vector.chain([(PairLoop::Scalar, 2)]) {
+        assert_eq!(go(loops, team), reference, "{loops:?}, team of {team}");
     }
 }

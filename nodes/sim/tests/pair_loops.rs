@@ -110,7 +110,7 @@ fn assert_loops_agree(state: &SimState, bodies: &[Body], law: &ContactLaw, what:
 /// [`assert_loops_agree`] over the first `m` pairs.
 fn compare(state: &SimState, bodies: &[Body], law: &ContactLaw, m: usize, what: &str) -> Pass {
     let reference = run(PairLoop::Scalar, state, bodies, law, m);
-    for which in [PairLoop::BatchedAvx2] {
+    for which in [PairLoop::BatchedAvx2, PairLoop::BatchedAvx512Vl] {
         if !which.is_available() {
             eprintln!("{what}: {which:?} not available on this CPU, not compared");
             continue;

@@ -91,8 +91,8 @@ struct Args {
     #[arg(long)]
     pin: bool,
     /// Run the pair loop and the per-disk passes with the portable scalar loops even where
-    /// the CPU has AVX2 (`Engine::scalar_only`; the same bits).
-    #[arg(long)]
+    /// the CPU has vector units: `--pair-loop scalar` (the same bits).
+    #[arg(long, conflicts_with = "pair_loop")]
     scalar_only: bool,
     /// Tile the packing K x K periodically (N -> K^2 N).
     #[arg(long, default_value_t = 1)]
@@ -125,10 +125,16 @@ struct Args {
     /// (one thread; see the module documentation).
     #[arg(long)]
     forces_only: bool,
-    /// Pair loop of --forces-only: scalar or avx2;
-    /// default: the fastest the CPU runs.
+    /// Code of the pair loop and the fused pass (`Engine::loops`; all give the same bits):
+    /// scalar, avx2 or avx512vl (the AVX2 code compiled with AVX-512VL's 32 registers);
+    /// default: the fastest the CPU runs. One the CPU lacks is an error.
     #[arg(long, value_parser = parse_pair_loop)]
     pair_loop: Option<PairLoop>,
+    /// With --paired-blocks: time --threads threads with --pair-loop against --threads threads
+    /// with this pair loop, on a copy of the state (the digests must agree), instead of
+    /// against 1 thread.
+    #[arg(long, requires = "paired_blocks", value_parser = parse_pair_loop)]
+    against_pair_loop: Option<PairLoop>,
     /// Time --threads independent 1-thread engines running at once, each on its own thread
     /// and copy of the state, against one of them alone, alternating blocks of this many
     /// steps (0: off): the in-process ceiling of a 2-thread engine on this machine (nothing
@@ -145,7 +151,7 @@ struct Args {
 
 /// Gives `engine` the team of `--parallel team` (bound to cores with `--pin`).
 fn give_team(args: &Args, engine: &mut Engine) -> Result<()> {
-    engine.scalar_only = args.scalar_only;
+    engine.loops = Some(pair_loop(args)?);
     ensure!(
         !args.pin || args.parallel == "team",
         "--pin binds the threads of a team: it needs --parallel team"
@@ -163,8 +169,8 @@ fn give_team(args: &Args, engine: &mut Engine) -> Result<()> {
 /// `--paired-blocks`: --threads threads (team or pool) against 1 thread, alternating.
 fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
     ensure!(
-        args.threads > 1 || args.against_force_blocks.is_some(),
-        "--paired-blocks needs --threads 2 or more (or --against-force-blocks)"
+        args.threads > 1 || args.against_force_blocks.is_some() || args.against_pair_loop.is_some(),
+        "--paired-blocks needs --threads 2 or more (or --against-force-blocks, --against-pair-loop)"
     );
     ensure!(
         !args.forces_only,
@@ -178,6 +184,8 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
             .set_force_blocks_count(b)
             .context("--against-force-blocks")?;
         args.threads
+    } else if args.against_pair_loop.is_some() {
+        args.threads
     } else {
         1
     };
@@ -186,6 +194,16 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
     give_team(args, &mut engine_n)?;
     if reference_threads > 1 {
         give_team(args, &mut engine_1)?;
+    } else {
+        engine_1.loops = Some(pair_loop(args)?);
+    }
+    if let Some(against) = args.against_pair_loop {
+        ensure!(
+            against.is_available(),
+            "--against-pair-loop {} is not available on this CPU",
+            against.name()
+        );
+        engine_1.loops = Some(against);
     }
     let run = |pool: &rayon::ThreadPool, e: &mut Engine, s: &mut SimState, steps: u64| {
         pool.install(|| -> Result<f64> {
@@ -219,16 +237,22 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
     );
     ensure!(
         digest_n == digest_1 || args.against_force_blocks.is_some(),
-        "{} threads and 1 thread ended with different states ({digest_n} against {digest_1})",
-        args.threads
+        "{} threads ({}) and {reference_threads} thread(s) ({}) ended with different states ({digest_n} against {digest_1})",
+        args.threads,
+        engine_n.loops_in_use().name(),
+        engine_1.loops_in_use().name()
     );
     let work = n as f64 * args.steps as f64;
     let (blocks_n, blocks_1) = (
         many.neighbors.force_blocks_count(),
         one.neighbors.force_blocks_count(),
     );
+    let (loops_n, loops_1) = (
+        engine_n.loops_in_use().name(),
+        engine_1.loops_in_use().name(),
+    );
     eprintln!(
-        "{} steps x {n} disks, alternating blocks of {}: {} threads ({}, {blocks_n} force blocks) {:.4e}, reference {reference_threads} thread(s) ({blocks_1} force blocks) {:.4e} particle-steps/s, speed-up {:.3}",
+        "{} steps x {n} disks, alternating blocks of {}: {} threads ({}, {blocks_n} force blocks, {loops_n}) {:.4e}, reference {reference_threads} thread(s) ({blocks_1} force blocks, {loops_1}) {:.4e} particle-steps/s, speed-up {:.3}",
         args.steps,
         args.paired_blocks,
         args.threads,
@@ -238,7 +262,7 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
         t_1 / t_n
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{blocks_n},\"reference_threads\":{reference_threads},\"reference_force_blocks\":{blocks_1},\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{},\"digest\":\"{digest_n}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{blocks_n},\"reference_threads\":{reference_threads},\"reference_force_blocks\":{blocks_1},\"pair_loop\":\"{loops_n}\",\"reference_pair_loop\":\"{loops_1}\",\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{},\"digest\":\"{digest_n}\"}}",
         args.steps,
         args.threads,
         args.parallel,
@@ -293,7 +317,7 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
                     let own = pool(1)?;
                     own.install(|| {
                         let mut e = Engine::new();
-                        e.scalar_only = args.scalar_only;
+                        e.loops = Some(pair_loop(args)?);
                         timed_run(args, &mut e, &mut s, l, args.warmup)?;
                         let (mut alone, mut together) = ((0, 0.0), 0.0);
                         let mut per_block = Vec::new();
@@ -367,8 +391,28 @@ fn parse_pair_loop(name: &str) -> Result<PairLoop, String> {
     match name {
         "scalar" => Ok(PairLoop::Scalar),
         "avx2" => Ok(PairLoop::BatchedAvx2),
-        other => Err(format!("unknown pair loop {other:?} (scalar, avx2)")),
+        "avx512vl" => Ok(PairLoop::BatchedAvx512Vl),
+        other => Err(format!(
+            "unknown pair loop {other:?} (scalar, avx2, avx512vl)"
+        )),
     }
+}
+
+/// The pair loop of `--pair-loop` / `--scalar-only` (default: the fastest the CPU runs); an
+/// error if the CPU lacks it.
+fn pair_loop(args: &Args) -> Result<PairLoop> {
+    let which = if args.scalar_only {
+        PairLoop::Scalar
+    } else {
+        args.pair_loop.unwrap_or_else(PairLoop::fastest)
+    };
+    ensure!(
+        which.is_available(),
+        "--pair-loop {} is not available on this CPU (the fastest it runs: {})",
+        which.name(),
+        PairLoop::fastest().name()
+    );
+    Ok(which)
 }
 
 /// A JSON number (`null` for non-finite values).
@@ -488,11 +532,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         engine.ensure_ready(&mut state)?;
         if args.forces_only {
             let cpu0 = thread_cpu_seconds();
-            let which = args.pair_loop.unwrap_or_else(PairLoop::fastest);
-            ensure!(
-                which.is_available(),
-                "--pair-loop {which:?} is not available on this CPU"
-            );
+            let which = pair_loop(args)?;
             let seconds = forces_only(&mut state, args.steps, which);
             return Ok((seconds, 0, cpu_since(cpu0)));
         }
@@ -542,7 +582,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.steps as f64 / rebuilds.max(1) as f64
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"scalar_only\":{},\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"pair_loop\":\"{}\",\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
         args.steps,
         args.threads,
         args.parallel,
@@ -558,7 +598,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.deform,
         num(pairs),
         args.forces_only,
-        args.scalar_only,
+        pair_loop(args)?.name(),
         num(args.mu),
         num(args.zeta),
         dem_sim::checkpoint::digest(&state),

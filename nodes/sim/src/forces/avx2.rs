@@ -130,163 +130,182 @@ impl Kernel<'_> {
         let (m, law) = (&self.particles.mass, self.inp.law);
         p.map(|q| law.alpha(m[q.i as usize], m[q.j as usize]))
     }
+}
 
-    /// The pass of [`super::contact_forces_accumulate`] in batches of [`LANES`] pairs, one pair
-    /// per lane, with for every lane the bits of [`Kernel::pair`] (with friction) or
-    /// [`Kernel::pair_frictionless`]: writes the pairs' contact state, adds their forces to
-    /// the `entries` of `acc` that `at` gives (onto what `acc` holds), in pair order, and
-    /// returns the worst overlap (first pair of the largest ratio). The pairs beyond the last
-    /// full batch go through the scalar kernel.
-    ///
-    /// The loop and the batch body are one function, so that the body is not a call per batch
-    /// (an AVX2 function cannot be forced inline) and the per-pass constants are broadcast once.
-    #[target_feature(enable = "avx2")]
-    pub(super) fn pass_avx2<const FRICTIONAL: bool, const DAMPED: bool, S: SumEntries>(
-        &self,
-        s: PairState<'_>,
-        acc: &mut [Accumulated],
-        at: S,
-    ) -> WorstOverlap {
-        let c = &Splats::new(self);
-        let PairState {
-            pairs,
-            mut ut,
-            fnorm,
-            ftan,
-        } = s;
-        let mut worst = WorstOverlap::default();
-        let (mut lane_ratio, mut lane_batch) = (_mm256_setzero_pd(), _mm256_setzero_pd());
-        let full = pairs.len() / LANES * LANES;
-        let mut ut_batches = ut.as_deref_mut().map(|u| u[..full].chunks_exact_mut(LANES));
-        for (batch, ((p4, fnorm4), ftan4)) in pairs[..full]
-            .chunks_exact(LANES)
-            .zip(fnorm[..full].chunks_exact_mut(LANES))
-            .zip(ftan[..full].chunks_exact_mut(LANES))
-            .enumerate()
-        {
-            let k = batch * LANES;
-            let b = PairState {
-                pairs: p4,
-                ut: ut_batches.as_mut().and_then(Iterator::next),
-                fnorm: fnorm4,
-                ftan: ftan4,
-            };
-            let entries = at.batch(k, p4);
-            let ratio = {
-                let inp = self.inp;
-                let p = [b.pairs[0], b.pairs[1], b.pairs[2], b.pairs[3]];
-                let bi = p.map(|q| &inp.bodies[q.i as usize]);
-                // per-pair dashpots first, out of line, while few registers are live
-                let alpha = if DAMPED && self.per_pair_alpha {
-                    let a = self.pair_alphas(p);
-                    // SAFETY: `a` holds four doubles; unaligned loads are allowed.
-                    unsafe { _mm256_loadu_pd(a.as_ptr()) }
-                } else {
-                    c.alpha
-                };
-                let bj = p.map(|q| &inp.bodies[q.j as usize]);
-                // [x, y, v_x, v_y]_j - [x, y, v_x, v_y]_i, then one register per component
-                let [dx, dy, dvx, dvy] = transpose([0, 1, 2, 3].map(|l| {
-                    let (hi, hj) = (head(bi[l]), head(bj[l]));
-                    _mm256_sub_pd(hj, hi)
-                }));
-                let [_, omega_i, r_i, inv_i] = transpose(bi.map(|b| tail(b)));
-                let [_, omega_j, r_j, inv_j] = transpose(bj.map(|b| tail(b)));
-                let shift = |n: [i16; 4]| {
-                    let n = _mm_setr_epi32(n[0] as i32, n[1] as i32, n[2] as i32, n[3] as i32);
-                    _mm256_cvtepi32_pd(n)
-                };
-                let n1 = shift(p.map(|q| q.n1));
-                let n2 = shift(p.map(|q| q.n2));
-                let splat = |x: f64| _mm256_set1_pd(x);
-                let (add, sub, mul) = (_mm256_add_pd, _mm256_sub_pd, _mm256_mul_pd);
-                let lx = add(add(dx, mul(c.a1x, n1)), mul(c.a2x, n2));
-                let ly = add(add(dy, mul(c.a1y, n1)), mul(c.a2y, n2));
-                let sum = add(r_i, r_j);
-                let d2 = add(mul(lx, lx), mul(ly, ly));
-                let nan = _mm256_cmp_pd::<_CMP_UNORD_Q>(d2, d2);
-                let apart = _mm256_or_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(d2, mul(sum, sum)), nan);
-                let dist = _mm256_sqrt_pd(d2);
-                let inv = _mm256_div_pd(splat(1.0), dist);
-                let (nx, ny) = (mul(lx, inv), mul(ly, inv));
-                let h = sub(sum, dist);
-                let dvx = add(add(dvx, mul(c.l00, lx)), mul(c.l01, ly));
-                let dvy = add(add(dvy, mul(c.l10, lx)), mul(c.l11, ly));
-                let mut f_n = mul(c.kn, h);
-                if DAMPED {
-                    f_n = sub(f_n, mul(alpha, add(mul(dvx, nx), mul(dvy, ny))));
+/// Defines the batched pass under the name `$name`, compiled for the CPU features
+/// `$features`. The same source is compiled twice: for AVX2, and for AVX2 with AVX-512F and
+/// AVX-512VL, whose 32 vector registers (16 with AVX2 alone) hold the per-pass constants and
+/// the batch's intermediate values without spilling them to the stack. Both use 256-bit
+/// registers and the same IEEE operations, so both give the same bits.
+macro_rules! batched_pass {
+    ($name:ident, $features:literal) => {
+        impl Kernel<'_> {
+            /// The pass of [`super::contact_forces_accumulate`] in batches of [`LANES`] pairs, one pair
+            /// per lane, with for every lane the bits of [`Kernel::pair`] (with friction) or
+            /// [`Kernel::pair_frictionless`]: writes the pairs' contact state, adds their forces to
+            /// the `entries` of `acc` that `at` gives (onto what `acc` holds), in pair order, and
+            /// returns the worst overlap (first pair of the largest ratio). The pairs beyond the last
+            /// full batch go through the scalar kernel.
+            ///
+            /// The loop and the batch body are one function, so that the body is not a call per batch
+            /// (an AVX2 function cannot be forced inline) and the per-pass constants are broadcast once.
+            #[target_feature(enable = $features)]
+            pub(super) fn $name<const FRICTIONAL: bool, const DAMPED: bool, S: SumEntries>(
+                &self,
+                s: PairState<'_>,
+                acc: &mut [Accumulated],
+                at: S,
+            ) -> WorstOverlap {
+                let c = &Splats::new(self);
+                let PairState {
+                    pairs,
+                    mut ut,
+                    fnorm,
+                    ftan,
+                } = s;
+                let mut worst = WorstOverlap::default();
+                let (mut lane_ratio, mut lane_batch) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+                let full = pairs.len() / LANES * LANES;
+                let mut ut_batches = ut.as_deref_mut().map(|u| u[..full].chunks_exact_mut(LANES));
+                for (batch, ((p4, fnorm4), ftan4)) in pairs[..full]
+                    .chunks_exact(LANES)
+                    .zip(fnorm[..full].chunks_exact_mut(LANES))
+                    .zip(ftan[..full].chunks_exact_mut(LANES))
+                    .enumerate()
+                {
+                    let k = batch * LANES;
+                    let b = PairState {
+                        pairs: p4,
+                        ut: ut_batches.as_mut().and_then(Iterator::next),
+                        fnorm: fnorm4,
+                        ftan: ftan4,
+                    };
+                    let entries = at.batch(k, p4);
+                    let ratio = {
+                        let inp = self.inp;
+                        let p = [b.pairs[0], b.pairs[1], b.pairs[2], b.pairs[3]];
+                        let bi = p.map(|q| &inp.bodies[q.i as usize]);
+                        // per-pair dashpots first, out of line, while few registers are live
+                        let alpha = if DAMPED && self.per_pair_alpha {
+                            let a = self.pair_alphas(p);
+                            // SAFETY: `a` holds four doubles; unaligned loads are allowed.
+                            unsafe { _mm256_loadu_pd(a.as_ptr()) }
+                        } else {
+                            c.alpha
+                        };
+                        let bj = p.map(|q| &inp.bodies[q.j as usize]);
+                        // [x, y, v_x, v_y]_j - [x, y, v_x, v_y]_i, then one register per component
+                        let [dx, dy, dvx, dvy] = transpose([0, 1, 2, 3].map(|l| {
+                            let (hi, hj) = (head(bi[l]), head(bj[l]));
+                            _mm256_sub_pd(hj, hi)
+                        }));
+                        let [_, omega_i, r_i, inv_i] = transpose(bi.map(|b| tail(b)));
+                        let [_, omega_j, r_j, inv_j] = transpose(bj.map(|b| tail(b)));
+                        let shift = |n: [i16; 4]| {
+                            let n =
+                                _mm_setr_epi32(n[0] as i32, n[1] as i32, n[2] as i32, n[3] as i32);
+                            _mm256_cvtepi32_pd(n)
+                        };
+                        let n1 = shift(p.map(|q| q.n1));
+                        let n2 = shift(p.map(|q| q.n2));
+                        let splat = |x: f64| _mm256_set1_pd(x);
+                        let (add, sub, mul) = (_mm256_add_pd, _mm256_sub_pd, _mm256_mul_pd);
+                        let lx = add(add(dx, mul(c.a1x, n1)), mul(c.a2x, n2));
+                        let ly = add(add(dy, mul(c.a1y, n1)), mul(c.a2y, n2));
+                        let sum = add(r_i, r_j);
+                        let d2 = add(mul(lx, lx), mul(ly, ly));
+                        let nan = _mm256_cmp_pd::<_CMP_UNORD_Q>(d2, d2);
+                        let apart =
+                            _mm256_or_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(d2, mul(sum, sum)), nan);
+                        let dist = _mm256_sqrt_pd(d2);
+                        let inv = _mm256_div_pd(splat(1.0), dist);
+                        let (nx, ny) = (mul(lx, inv), mul(ly, inv));
+                        let h = sub(sum, dist);
+                        let dvx = add(add(dvx, mul(c.l00, lx)), mul(c.l01, ly));
+                        let dvy = add(add(dvy, mul(c.l10, lx)), mul(c.l11, ly));
+                        let mut f_n = mul(c.kn, h);
+                        if DAMPED {
+                            f_n = sub(f_n, mul(alpha, add(mul(dvx, nx), mul(dvy, ny))));
+                        }
+                        // f64::max(f_n, 0.0): vmaxpd gives its second operand, 0, for a NaN f_n
+                        let f_n = _mm256_max_pd(f_n, _mm256_setzero_pd());
+                        let zero = _mm256_setzero_pd();
+                        let (f_t, u) = match b.ut.as_deref() {
+                            Some(ut) if FRICTIONAL => {
+                                // t = (-n_y, n_x)
+                                let spin = add(mul(omega_i, r_i), mul(omega_j, r_j));
+                                let vt = sub(add(mul(neg(dvx), ny), mul(dvy, nx)), spin);
+                                let u = add(load(ut), mul(vt, c.dt));
+                                let f_t = mul(c.minus_kt, u);
+                                let bound = mul(c.mu, f_n);
+                                let sign = splat(-0.0);
+                                // bound.copysign(f_t)
+                                let clipped = _mm256_or_pd(
+                                    _mm256_andnot_pd(sign, bound),
+                                    _mm256_and_pd(sign, f_t),
+                                );
+                                let slips =
+                                    _mm256_cmp_pd::<_CMP_GT_OQ>(_mm256_andnot_pd(sign, f_t), bound);
+                                let u_clipped = mul(neg(clipped), c.inv_kt);
+                                (
+                                    _mm256_blendv_pd(f_t, clipped, slips),
+                                    _mm256_blendv_pd(u, u_clipped, slips),
+                                )
+                            }
+                            _ => (zero, zero),
+                        };
+                        let fx = sub(mul(nx, f_n), mul(ny, f_t));
+                        let fy = add(mul(ny, f_n), mul(nx, f_t));
+                        let ratio = mul(h, max_num(inv_i, inv_j));
+                        // apart: +0 everywhere; the ratio is infinite for NaN geometry, else 0
+                        let apart_ratio = _mm256_and_pd(nan, splat(f64::INFINITY));
+                        let keep = |x: __m256d| _mm256_andnot_pd(apart, x);
+                        let f_t = keep(f_t);
+                        if let Some(ut) = b.ut {
+                            store(ut, keep(u));
+                        }
+                        store(b.fnorm, keep(f_n));
+                        store(b.ftan, f_t);
+                        scatter(acc, entries, transpose([keep(fx), keep(fy), f_t, zero]));
+                        _mm256_blendv_pd(ratio, apart_ratio, apart)
+                    };
+                    // per lane, the first batch of its largest ratio (NaN never compares greater)
+                    let better = _mm256_cmp_pd::<_CMP_GT_OQ>(ratio, lane_ratio);
+                    lane_ratio = _mm256_blendv_pd(lane_ratio, ratio, better);
+                    lane_batch = _mm256_blendv_pd(lane_batch, _mm256_set1_pd(k as f64), better);
                 }
-                // f64::max(f_n, 0.0): vmaxpd gives its second operand, 0, for a NaN f_n
-                let f_n = _mm256_max_pd(f_n, _mm256_setzero_pd());
-                let zero = _mm256_setzero_pd();
-                let (f_t, u) = match b.ut.as_deref() {
-                    Some(ut) if FRICTIONAL => {
-                        // t = (-n_y, n_x)
-                        let spin = add(mul(omega_i, r_i), mul(omega_j, r_j));
-                        let vt = sub(add(mul(neg(dvx), ny), mul(dvy, nx)), spin);
-                        let u = add(load(ut), mul(vt, c.dt));
-                        let f_t = mul(c.minus_kt, u);
-                        let bound = mul(c.mu, f_n);
-                        let sign = splat(-0.0);
-                        // bound.copysign(f_t)
-                        let clipped =
-                            _mm256_or_pd(_mm256_andnot_pd(sign, bound), _mm256_and_pd(sign, f_t));
-                        let slips = _mm256_cmp_pd::<_CMP_GT_OQ>(_mm256_andnot_pd(sign, f_t), bound);
-                        let u_clipped = mul(neg(clipped), c.inv_kt);
-                        (
-                            _mm256_blendv_pd(f_t, clipped, slips),
-                            _mm256_blendv_pd(u, u_clipped, slips),
-                        )
+                // the first pair of the largest ratio over the lanes: the larger ratio, ties by the
+                // smaller pair index (the sequential scan's answer; nothing above 0 leaves pair 0)
+                let (mut ratios, mut batches) = ([0.0; LANES], [0.0; LANES]);
+                store(&mut ratios, lane_ratio);
+                store(&mut batches, lane_batch);
+                for (l, (&ratio, &batch)) in ratios.iter().zip(&batches).enumerate() {
+                    let lane = WorstOverlap {
+                        ratio,
+                        pair: batch as usize + l,
+                    };
+                    worst = super::worse(worst, lane);
+                }
+                for (k, &p) in pairs.iter().enumerate().skip(full) {
+                    let out = match ut.as_deref_mut() {
+                        Some(u) if FRICTIONAL => self.pair(p, &mut u[k]),
+                        _ => self.pair_frictionless::<DAMPED>(p),
+                    };
+                    fnorm[k] = out.f_n;
+                    ftan[k] = out.f_t;
+                    add_pair::<FRICTIONAL>(acc, at.of(k, p), out.f, out.f_t);
+                    if out.ratio > worst.ratio {
+                        worst = WorstOverlap {
+                            ratio: out.ratio,
+                            pair: k,
+                        };
                     }
-                    _ => (zero, zero),
-                };
-                let fx = sub(mul(nx, f_n), mul(ny, f_t));
-                let fy = add(mul(ny, f_n), mul(nx, f_t));
-                let ratio = mul(h, max_num(inv_i, inv_j));
-                // apart: +0 everywhere; the ratio is infinite for NaN geometry, else 0
-                let apart_ratio = _mm256_and_pd(nan, splat(f64::INFINITY));
-                let keep = |x: __m256d| _mm256_andnot_pd(apart, x);
-                let f_t = keep(f_t);
-                if let Some(ut) = b.ut {
-                    store(ut, keep(u));
                 }
-                store(b.fnorm, keep(f_n));
-                store(b.ftan, f_t);
-                scatter(acc, entries, transpose([keep(fx), keep(fy), f_t, zero]));
-                _mm256_blendv_pd(ratio, apart_ratio, apart)
-            };
-            // per lane, the first batch of its largest ratio (NaN never compares greater)
-            let better = _mm256_cmp_pd::<_CMP_GT_OQ>(ratio, lane_ratio);
-            lane_ratio = _mm256_blendv_pd(lane_ratio, ratio, better);
-            lane_batch = _mm256_blendv_pd(lane_batch, _mm256_set1_pd(k as f64), better);
-        }
-        // the first pair of the largest ratio over the lanes: the larger ratio, ties by the
-        // smaller pair index (the sequential scan's answer; nothing above 0 leaves pair 0)
-        let (mut ratios, mut batches) = ([0.0; LANES], [0.0; LANES]);
-        store(&mut ratios, lane_ratio);
-        store(&mut batches, lane_batch);
-        for (l, (&ratio, &batch)) in ratios.iter().zip(&batches).enumerate() {
-            let lane = WorstOverlap {
-                ratio,
-                pair: batch as usize + l,
-            };
-            worst = super::worse(worst, lane);
-        }
-        for (k, &p) in pairs.iter().enumerate().skip(full) {
-            let out = match ut.as_deref_mut() {
-                Some(u) if FRICTIONAL => self.pair(p, &mut u[k]),
-                _ => self.pair_frictionless::<DAMPED>(p),
-            };
-            fnorm[k] = out.f_n;
-            ftan[k] = out.f_t;
-            add_pair::<FRICTIONAL>(acc, at.of(k, p), out.f, out.f_t);
-            if out.ratio > worst.ratio {
-                worst = WorstOverlap {
-                    ratio: out.ratio,
-                    pair: k,
-                };
+                worst
             }
         }
-        worst
-    }
+    };
 }
+
+batched_pass!(pass_avx2, "avx2");
+batched_pass!(pass_avx512vl, "avx2,avx512f,avx512vl");

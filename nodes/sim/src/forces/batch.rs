@@ -8,7 +8,7 @@
 //! contracts), so a batch gives the bits of the scalar loop. The per-disk sums are then added
 //! serially, in pair order, exactly as the scalar loop adds them.
 
-use super::{Accumulated, Kernel, SumEntries, WorstOverlap};
+use super::{Accumulated, Kernel, PairLoop, SumEntries, WorstOverlap};
 use crate::cell::Vec2;
 use crate::neighbors::Pair;
 
@@ -47,17 +47,29 @@ pub(super) fn add_pair<const FRICTIONAL: bool>(
     }
 }
 
-/// Runs [`Kernel::pass_avx2`] if the CPU has AVX2; `None` (nothing done) if not.
-pub(super) fn dispatch_avx2<const FRICTIONAL: bool, const DAMPED: bool, S: SumEntries>(
+/// Runs the batched pass for `isa` ([`Kernel::pass_avx512vl`] or [`Kernel::pass_avx2`]) if the
+/// CPU has its features; `None` (nothing done) if not.
+pub(super) fn dispatch<const FRICTIONAL: bool, const DAMPED: bool, S: SumEntries>(
+    isa: PairLoop,
     kernel: &Kernel<'_>,
     s: PairState<'_>,
     acc: &mut [Accumulated],
     at: S,
 ) -> Option<WorstOverlap> {
-    if !std::arch::is_x86_feature_detected!("avx2") {
+    if !isa.is_available() {
         return None;
     }
-    // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of a
-    // `target_feature(enable = "avx2")` function.
-    Some(unsafe { kernel.pass_avx2::<FRICTIONAL, DAMPED, S>(s, acc, at) })
+    match isa {
+        // SAFETY: the CPU supports AVX2, AVX-512F and AVX-512VL (`is_available` just above),
+        // the requirements of this `target_feature` function.
+        PairLoop::BatchedAvx512Vl => {
+            Some(unsafe { kernel.pass_avx512vl::<FRICTIONAL, DAMPED, S>(s, acc, at) })
+        }
+        // SAFETY: the CPU supports AVX2 (`is_available` just above), the only requirement of
+        // a `target_feature(enable = "avx2")` function.
+        PairLoop::BatchedAvx2 => {
+            Some(unsafe { kernel.pass_avx2::<FRICTIONAL, DAMPED, S>(s, acc, at) })
+        }
+        PairLoop::Scalar => None,
+    }
 }
