@@ -138,6 +138,15 @@ pub(crate) trait SumEntries: Copy {
     fn batch(self, k: usize, p: &[Pair]) -> [[usize; 2]; LANES] {
         std::array::from_fn(|l| self.of(k + l, p[l]))
     }
+
+    /// The largest entry of the pass's pairs `p` (`None` without pairs).
+    fn largest(self, p: &[Pair]) -> Option<usize>;
+}
+
+/// The largest disk index of the pairs `p` (`None` without pairs).
+pub(crate) fn largest_disk(p: &[Pair]) -> Option<usize> {
+    // a fold without early exit, so that it vectorises
+    (!p.is_empty()).then(|| p.iter().fold(0, |m: u32, q| m.max(q.i).max(q.j)) as usize)
 }
 
 /// Sums indexed by disk: pair `(i, j)` adds to entries `i` and `j`.
@@ -148,6 +157,10 @@ impl SumEntries for ByDisk {
     #[inline(always)]
     fn of(self, _: usize, p: Pair) -> [usize; 2] {
         [p.i as usize, p.j as usize]
+    }
+
+    fn largest(self, p: &[Pair]) -> Option<usize> {
+        largest_disk(p)
     }
 }
 
@@ -168,6 +181,16 @@ impl SumEntries for BySlot<'_> {
         // one bounds check for the batch
         let s = &self.0[k..k + LANES];
         std::array::from_fn(|l| [s[l][0] as usize, s[l][1] as usize])
+    }
+
+    fn largest(self, _: &[Pair]) -> Option<usize> {
+        // a flat array of u32: a vectorised maximum
+        self.0
+            .as_flattened()
+            .iter()
+            .copied()
+            .max()
+            .map(|e| e as usize)
     }
 }
 

@@ -281,3 +281,24 @@ fn pair_loops_report_the_first_of_tied_worst_overlaps() {
         );
     }
 }
+
+#[test]
+fn every_pair_loop_refuses_a_pair_whose_disk_has_no_body() {
+    // the vector loops read the bodies without bounds checks, after checking every pair's
+    // indices once per pass: a pair naming a disk beyond the bodies must stop the pass, in a
+    // the first and in the last pair, never read past the slice
+    let mut state = perturbed_state();
+    let law = state.law.clone();
+    let bodies = Body::collect(&state.particles, &state.cell.h);
+    let n = bodies.len() as u32;
+    for k in [0, state.neighbors.pairs.len() - 1] {
+        let saved = state.neighbors.pairs[k];
+        state.neighbors.pairs[k].j = n;
+        for which in PairLoop::ALL.into_iter().filter(|w| w.is_available()) {
+            let all = state.neighbors.pairs.len();
+            let outcome = std::panic::catch_unwind(|| run(which, &state, &bodies, &law, all));
+            assert!(outcome.is_err(), "{which:?} accepted disk {n} at pair {k}");
+        }
+        state.neighbors.pairs[k] = saved;
+    }
+}

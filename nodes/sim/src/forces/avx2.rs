@@ -10,6 +10,7 @@ use std::arch::x86_64::*;
 
 use super::batch::{PairState, add_pair};
 use super::{Accumulated, Body, Kernel, LANES, SumEntries, WorstOverlap};
+use crate::neighbors::Pair;
 use crate::simd::{load, neg, store, transpose};
 
 /// `[x, y, v_x, v_y]` of a disk (one 256-bit load).
@@ -60,18 +61,23 @@ fn store_sums(a: &mut Accumulated, v: __m256d) {
 /// loop, two lanes of a register at a time). `f` holds `[f_x, f_y, f_t, 0]` per pair, with
 /// `f_t = 0` without friction (whose sums then stay untouched: `x + 0 = x` for the `+0` they
 /// hold).
+///
+/// # Safety
+/// Every entry must be below `acc.len()` (the pass checks this once for all its pairs).
 #[inline]
 #[target_feature(enable = "avx2")]
-fn scatter(acc: &mut [Accumulated], entries: [[usize; 2]; LANES], f: [__m256d; 4]) {
+unsafe fn scatter(acc: &mut [Accumulated], entries: [[usize; 2]; LANES], f: [__m256d; 4]) {
     for ([ei, ej], f) in entries.into_iter().zip(f) {
-        let ai = &mut acc[ei];
+        // SAFETY: `ei` and `ej` are below `acc.len()` (the caller's guarantee).
+        let ai = unsafe { acc.get_unchecked_mut(ei) };
         let a = load_sums(ai);
         // lanes 0, 1 (force) and 3 (pad - 0): a - f; lane 2 (ft_sum): a + f
         store_sums(
             ai,
             _mm256_blend_pd::<0b0100>(_mm256_sub_pd(a, f), _mm256_add_pd(a, f)),
         );
-        let aj = &mut acc[ej];
+        // SAFETY: as for `ei`.
+        let aj = unsafe { acc.get_unchecked_mut(ej) };
         store_sums(aj, _mm256_add_pd(load_sums(aj), f));
     }
 }
@@ -126,7 +132,7 @@ impl Kernel<'_> {
     /// The dashpot coefficients of four pairs under the per-pair reduced-mass model.
     #[cold]
     #[inline(never)]
-    fn pair_alphas(&self, p: [crate::neighbors::Pair; LANES]) -> [f64; LANES] {
+    fn pair_alphas(&self, p: &[Pair; LANES]) -> [f64; LANES] {
         let (m, law) = (&self.particles.mass, self.inp.law);
         p.map(|q| law.alpha(m[q.i as usize], m[q.j as usize]))
     }
@@ -164,6 +170,19 @@ macro_rules! batched_pass {
                     ftan,
                 } = s;
                 let mut worst = WorstOverlap::default();
+                // the indices of every pair checked once: the batches then read and write
+                // without bounds checks
+                let bodies = self.inp.bodies;
+                assert!(
+                    super::largest_disk(pairs).is_none_or(|d| d < bodies.len()),
+                    "a pair's disk has no body"
+                );
+                assert!(
+                    at.largest(pairs).is_none_or(|e| e < acc.len()),
+                    "a pair's sums entry is beyond the buffer"
+                );
+                // SAFETY: every pair's `i` and `j` are below `bodies.len()` (asserted above).
+                let body = |d: u32| unsafe { bodies.get_unchecked(d as usize) };
                 let (mut lane_ratio, mut lane_batch) = (_mm256_setzero_pd(), _mm256_setzero_pd());
                 let full = pairs.len() / LANES * LANES;
                 let mut ut_batches = ut.as_deref_mut().map(|u| u[..full].chunks_exact_mut(LANES));
@@ -180,11 +199,12 @@ macro_rules! batched_pass {
                         fnorm: fnorm4,
                         ftan: ftan4,
                     };
-                    let entries = at.batch(k, p4);
                     let ratio = {
-                        let inp = self.inp;
-                        let p = [b.pairs[0], b.pairs[1], b.pairs[2], b.pairs[3]];
-                        let bi = p.map(|q| &inp.bodies[q.i as usize]);
+                        let p: &[Pair; LANES] = match p4.try_into() {
+                            Ok(p) => p,
+                            Err(_) => unreachable!("exact chunks of LANES pairs"),
+                        };
+                        let bi = p.map(|q| body(q.i));
                         // per-pair dashpots first, out of line, while few registers are live
                         let alpha = if DAMPED && self.per_pair_alpha {
                             let a = self.pair_alphas(p);
@@ -193,7 +213,7 @@ macro_rules! batched_pass {
                         } else {
                             c.alpha
                         };
-                        let bj = p.map(|q| &inp.bodies[q.j as usize]);
+                        let bj = p.map(|q| body(q.j));
                         // [x, y, v_x, v_y]_j - [x, y, v_x, v_y]_i, then one register per component
                         let [dx, dy, dvx, dvy] = transpose([0, 1, 2, 3].map(|l| {
                             let (hi, hj) = (head(bi[l]), head(bj[l]));
@@ -201,13 +221,13 @@ macro_rules! batched_pass {
                         }));
                         let [_, omega_i, r_i, inv_i] = transpose(bi.map(|b| tail(b)));
                         let [_, omega_j, r_j, inv_j] = transpose(bj.map(|b| tail(b)));
-                        let shift = |n: [i16; 4]| {
-                            let n =
-                                _mm_setr_epi32(n[0] as i32, n[1] as i32, n[2] as i32, n[3] as i32);
-                            _mm256_cvtepi32_pd(n)
-                        };
-                        let n1 = shift(p.map(|q| q.n1));
-                        let n2 = shift(p.map(|q| q.n2));
+                        // the image shifts of each pair as one 32-bit word `n1 | n2 << 16` (two
+                        // adjacent fields: one load), split in the register by sign-extending
+                        // shifts; exact, as the scalar `n as f64`
+                        let word = |q: &Pair| (q.n1 as u16 as i32) | ((q.n2 as i32) << 16);
+                        let w = _mm_setr_epi32(word(&p[0]), word(&p[1]), word(&p[2]), word(&p[3]));
+                        let n1 = _mm256_cvtepi32_pd(_mm_srai_epi32::<16>(_mm_slli_epi32::<16>(w)));
+                        let n2 = _mm256_cvtepi32_pd(_mm_srai_epi32::<16>(w));
                         let splat = |x: f64| _mm256_set1_pd(x);
                         let (add, sub, mul) = (_mm256_add_pd, _mm256_sub_pd, _mm256_mul_pd);
                         let lx = add(add(dx, mul(c.a1x, n1)), mul(c.a2x, n2));
@@ -266,7 +286,11 @@ macro_rules! batched_pass {
                         }
                         store(b.fnorm, keep(f_n));
                         store(b.ftan, f_t);
-                        scatter(acc, entries, transpose([keep(fx), keep(fy), f_t, zero]));
+                        let entries = at.batch(k, p4);
+                        // SAFETY: every pair's entries are below `acc.len()` (asserted above).
+                        unsafe {
+                            scatter(acc, entries, transpose([keep(fx), keep(fy), f_t, zero]))
+                        };
                         _mm256_blendv_pd(ratio, apart_ratio, apart)
                     };
                     // per lane, the first batch of its largest ratio (NaN never compares greater)
