@@ -644,7 +644,7 @@ impl Engine {
             // groups of four disks in AVX2 lanes where the CPU has it (the same bits), the
             // rest here
             #[cfg(target_arch = "x86_64")]
-            let done = crate::fused_avx2::run(
+            let (done, largest) = crate::fused_avx2::run(
                 loops,
                 &fused_constants,
                 crate::fused_avx2::FusedRange {
@@ -663,6 +663,11 @@ impl Engine {
                 },
                 |k, d2, w| note_drift(out, base + k, d2, w),
             );
+            // the groups' largest squared displacement, noted as the disk loop would
+            #[cfg(target_arch = "x86_64")]
+            if largest > out.0 {
+                out.0 = largest;
+            }
             #[cfg(not(target_arch = "x86_64"))]
             let done = 0;
             for k in done..n {

@@ -69,15 +69,19 @@ pub(crate) struct FusedRange<'a> {
 /// with the vector code of `isa`, if the CPU has its features, and returns the squared
 /// displacements since the last rebuild of those disks, in disk order, through
 /// `each(k, d2, omega)`; returns the number of disks done (0 for [`PairLoop::Scalar`] or a
-/// CPU without the features: the caller's scalar loop does them all).
+/// CPU without the features: the caller's scalar loop does them all) and the largest squared
+/// displacement of the groups whose disks all have a number `d2` and a finite `omega`. The
+/// disks of the other groups (a disk blowing up) go through `each` one by one, in disk order;
+/// the largest `d2` is the same whichever way it is taken, so the result is that of calling
+/// `each` on every disk.
 pub(crate) fn run(
     isa: PairLoop,
     c: &FusedConstants,
     r: FusedRange<'_>,
     each: impl FnMut(usize, f64, f64),
-) -> usize {
+) -> (usize, f64) {
     if !isa.is_available() {
-        return 0;
+        return (0, 0.0);
     }
     match isa {
         // SAFETY: the CPU supports AVX2, AVX-512F and AVX-512VL (`is_available` just above),
@@ -86,7 +90,7 @@ pub(crate) fn run(
         // SAFETY: the CPU supports AVX2 (`is_available` just above), the only requirement of
         // a `target_feature(enable = "avx2")` function.
         PairLoop::BatchedAvx2 => unsafe { groups_avx2(c, r, each) },
-        PairLoop::Scalar => 0,
+        PairLoop::Scalar => (0, 0.0),
     }
 }
 
@@ -95,6 +99,22 @@ pub(crate) fn run(
 #[target_feature(enable = "avx2")]
 fn splat_matrix(m: &Mat2) -> [__m256d; 4] {
     [m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]].map(|x| _mm256_set1_pd(x))
+}
+
+/// Writes `[x, y, v_x, v_y]`, the first four doubles of a disk's body (one 256-bit store).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn store_head(b: &mut Body, v: __m256d) {
+    // SAFETY: `Body` is `repr(C)` of seven doubles, `r` and `v` first (`Vec2` is two
+    // contiguous doubles), so doubles 0-3 are writable; unaligned stores are allowed.
+    unsafe { _mm256_storeu_pd((b as *mut Body).cast::<f64>(), v) }
+}
+
+/// Lane-wise `|x|` (clears the sign bit).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn abs(x: __m256d) -> __m256d {
+    _mm256_andnot_pd(_mm256_set1_pd(-0.0), x)
 }
 
 /// `m (x, y)` on components: `(m00 x + m01 y, m10 x + m11 y)`.
@@ -118,7 +138,7 @@ macro_rules! fused_groups {
             c: &FusedConstants,
             r: FusedRange<'_>,
             mut each: impl FnMut(usize, f64, f64),
-        ) -> usize {
+        ) -> (usize, f64) {
             let FusedRange {
                 layout,
                 base,
@@ -158,6 +178,7 @@ macro_rules! fused_groups {
             // `0.5 * dt` of the kick and of the drift, as the scalar code's first product
             let (half_kick, half_dt, dt) = (splat(0.5 * c.kick_dt), splat(0.5 * c.dt), splat(c.dt));
             let full = n / GROUP * GROUP;
+            let mut largest = _mm256_setzero_pd();
             for g in (0..full).step_by(GROUP) {
                 let range = g..g + GROUP;
                 // the net force and sum of tangential forces of each disk, entry by entry
@@ -199,27 +220,113 @@ macro_rules! fused_groups {
                 let (bx, by) = load_split(&s_build[range.clone()]);
                 let (ex, ey) = times(&h1, sub(sx, bx), sub(sy, by));
                 let d2 = add(mul(ex, ex), mul(ey, ey));
-                // bodies: [r, v] of each disk as one row, then its spin
-                let (mut rows, mut spins, mut d2s) =
-                    ([[0.0; 4]; GROUP], [0.0; GROUP], [0.0; GROUP]);
+                // bodies: [r, v] of each disk as one row (the first four doubles of its
+                // `Body`), then its spin
+                let (mut spins, mut d2s) = ([0.0; GROUP], [0.0; GROUP]);
                 let cols = transpose([rx, ry, vkx, vky]);
-                for (row, col) in rows.iter_mut().zip(cols) {
-                    store(row, col);
+                for (body, col) in bodies[range.clone()].iter_mut().zip(cols) {
+                    store_head(body, col);
                 }
                 store(&mut spins, w);
-                store(&mut d2s, d2);
-                for (q, body) in bodies[range].iter_mut().enumerate() {
-                    let [x, y, vx, vy] = rows[q];
-                    body.r = Vec2::new(x, y);
-                    body.v = Vec2::new(vx, vy);
-                    body.omega = spins[q];
-                    each(g + q, d2s[q], spins[q]);
+                for (body, &spin) in bodies[range].iter_mut().zip(&spins) {
+                    body.omega = spin;
+                }
+                // the drift note: a lane maximum while every disk is sound, else disk by disk
+                let sound = _mm256_andnot_pd(
+                    _mm256_cmp_pd::<_CMP_UNORD_Q>(d2, d2),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(abs(w), splat(f64::INFINITY)),
+                );
+                if _mm256_movemask_pd(sound) == 0b1111 {
+                    largest = _mm256_max_pd(d2, largest);
+                } else {
+                    store(&mut d2s, d2);
+                    for q in 0..GROUP {
+                        each(g + q, d2s[q], spins[q]);
+                    }
                 }
             }
-            full
+            // the lanes' largest squared displacement (every value is a number: the maximum is
+            // exact in any order)
+            let mut lanes = [0.0; GROUP];
+            store(&mut lanes, largest);
+            (full, lanes.into_iter().fold(0.0, f64::max))
         }
     };
 }
 
 fused_groups!(groups_avx2, "avx2");
 fused_groups!(groups_avx512vl, "avx2,avx512f,avx512vl");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One fused pass over eight disks at rest, without forces, in the unit cell: each disk
+    /// stays where it is, and its squared displacement since the last rebuild (at the origin)
+    /// is `|s|^2`. Returns the `each` calls and the groups' largest displacement.
+    fn pass(isa: PairLoop, s: &[Vec2], omega: &[f64]) -> (Vec<(usize, f64, f64)>, usize, f64) {
+        let n = s.len();
+        let (mut s, mut omega) = (s.to_vec(), omega.to_vec());
+        let (mut v, mut force, mut torque) =
+            (vec![Vec2::zeros(); n], vec![Vec2::zeros(); n], vec![0.0; n]);
+        let mut bodies = vec![Body::default(); n];
+        let c = FusedConstants {
+            kick_dt: 1e-3,
+            m: Mat2::identity(),
+            l: Mat2::zeros(),
+            h_mid_inv: Mat2::identity(),
+            h1: Mat2::identity(),
+            dt: 1e-3,
+        };
+        let range = FusedRange {
+            layout: None,
+            base: 0,
+            sums: &[],
+            recip: &vec![[1.0, 2.0]; n],
+            radius: &vec![0.5; n],
+            s_build: &vec![Vec2::zeros(); n],
+            s: &mut s,
+            v: &mut v,
+            omega: &mut omega,
+            force: &mut force,
+            torque: &mut torque,
+            bodies: &mut bodies,
+        };
+        let mut calls = Vec::new();
+        let (done, largest) = run(isa, &c, range, |k, d2, w| calls.push((k, d2, w)));
+        (calls, done, largest)
+    }
+
+    #[test]
+    fn only_the_groups_with_an_unsound_disk_are_noted_disk_by_disk() {
+        let s: Vec<Vec2> = (0..8)
+            .map(|k| Vec2::new(0.01 * k as f64, 0.02 - 0.001 * k as f64))
+            .collect();
+        let d2 = |k: usize| s[k].norm_squared();
+        for isa in [PairLoop::BatchedAvx2, PairLoop::BatchedAvx512Vl] {
+            if !isa.is_available() {
+                eprintln!("{isa:?} is not available on this CPU: not tested");
+                continue;
+            }
+            // all sound: no call, the largest of all eight
+            let (calls, done, largest) = pass(isa, &s, &[0.5; 8]);
+            assert_eq!((calls.len(), done), (0, 8), "{isa:?}");
+            assert_eq!(largest, (0..8).map(d2).fold(0.0, f64::max), "{isa:?}");
+            // a NaN spin in the second group, an infinite one in the first
+            for (disk, bad) in [(5, f64::NAN), (2, f64::NEG_INFINITY)] {
+                let mut omega = [0.5; 8];
+                omega[disk] = bad;
+                let (calls, _, largest) = pass(isa, &s, &omega);
+                let group = disk / GROUP * GROUP;
+                let keys: Vec<usize> = calls.iter().map(|c| c.0).collect();
+                assert_eq!(keys, (group..group + GROUP).collect::<Vec<_>>(), "{isa:?}");
+                for &(k, got, w) in &calls {
+                    assert_eq!(got.to_bits(), d2(k).to_bits(), "{isa:?}, disk {k}");
+                    assert_eq!(w.is_finite(), k != disk, "{isa:?}, disk {k}");
+                }
+                let sound = (0..8).filter(|k| k / GROUP * GROUP != group);
+                assert_eq!(largest, sound.map(d2).fold(0.0, f64::max), "{isa:?}");
+            }
+        }
+    }
+}

@@ -288,7 +288,7 @@ fn every_pair_loop_refuses_a_pair_whose_disk_has_no_body() {
     // indices once per pass: a pair naming a disk beyond the bodies must stop the pass, in a
     // the first and in the last pair, never read past the slice
     let mut state = perturbed_state();
-    let law = state.law.clone();
+    let law = state.law;
     let bodies = Body::collect(&state.particles, &state.cell.h);
     let n = bodies.len() as u32;
     for k in [0, state.neighbors.pairs.len() - 1] {
