@@ -383,9 +383,10 @@ impl Engine {
     }
 
     /// Net force and torque of every disk from the blocks' buffers (added in block order) and
-    /// the second half kick.
+    /// the second half kick (`kick = (dt, M)`; none: the combination alone).
     fn combine_and_kick(&mut self, state: &mut SimState, kick: Option<(f64, Mat2)>) {
         let Particles {
+            s,
             radius,
             v,
             omega,
@@ -400,18 +401,51 @@ impl Engine {
             layout: state.neighbors.force_blocks(),
             kick,
         };
-        let mut parts: Vec<CombineParts<'_>> = v
-            .chunks_mut(KICK_CHUNK)
-            .zip(omega.chunks_mut(KICK_CHUNK))
-            .zip(force.chunks_mut(KICK_CHUNK))
-            .zip(torque.chunks_mut(KICK_CHUNK))
-            .map(|(((v, omega), force), torque)| (v, omega, force, torque))
-            .collect();
-        let range = |chunk: usize, (v, omega, force, torque): &mut CombineParts<'_>| {
-            for k in 0..v.len() {
-                let p = chunk * KICK_CHUNK + k;
+        let s_build = &state.neighbors.s_build;
+        let loops = self.loops_in_use();
+        let mut parts = fused_parts(s, v, omega, force, torque, &mut self.bodies);
+        let range = |chunk: usize, (s, v, omega, force, torque, r): &mut FusedParts<'_>| {
+            let base = chunk * KICK_CHUNK;
+            let n = v.len();
+            // groups of four disks in vector lanes where the CPU has them (the same bits),
+            // with a kick; the rest here
+            #[cfg(target_arch = "x86_64")]
+            let done = match kick {
+                Some((kick_dt, m)) => {
+                    let constants = crate::fused_avx2::FusedConstants {
+                        kick_dt,
+                        m,
+                        l: Mat2::zeros(),
+                        h_mid_inv: Mat2::zeros(),
+                        h1: Mat2::zeros(),
+                        dt: 0.0,
+                    };
+                    let range = crate::fused_avx2::FusedRange {
+                        layout: combine.layout,
+                        base,
+                        sums: combine.sums,
+                        recip: &combine.recip[base..base + n],
+                        radius: &combine.radius[base..base + n],
+                        s_build: &s_build[base..base + n],
+                        s: &mut s[..n],
+                        v: &mut v[..n],
+                        omega: &mut omega[..n],
+                        force: &mut force[..n],
+                        torque: &mut torque[..n],
+                        bodies: &mut r[..n],
+                    };
+                    crate::fused_avx2::run::<true, false>(loops, &constants, range, |_, _, _| {}).0
+                }
+                None => 0,
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let done = {
+                let _ = (loops, s, s_build, r);
+                0
+            };
+            for k in done..n {
                 combine.combine_and_kick(
-                    p,
+                    base + k,
                     &mut v[k],
                     &mut omega[k],
                     &mut force[k],
@@ -538,30 +572,63 @@ impl Engine {
     ) -> (f64, Option<usize>) {
         let Particles {
             s,
+            radius,
             v,
             omega,
             force,
             torque,
             ..
         } = &mut state.particles;
+        let radius: &[f64] = radius;
         let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
-        let (force, torque): (&[Vec2], &[f64]) = (force, torque);
-        let mut parts: Vec<(DriftParts<'_>, (f64, Option<usize>))> = s
-            .chunks_mut(KICK_CHUNK)
-            .zip(v.chunks_mut(KICK_CHUNK))
-            .zip(omega.chunks_mut(KICK_CHUNK))
-            .zip(self.bodies.chunks_mut(KICK_CHUNK))
-            .map(|(((s, v), omega), r)| ((s, v, omega, r), (0.0, None)))
-            .collect();
-        for_each_part(&self.team, &mut parts, |chunk, ((s, v, omega, r), out)| {
+        let loops = self.loops_in_use();
+        #[cfg(target_arch = "x86_64")]
+        let constants = shared.vector_constants((0.0, Mat2::identity()));
+        let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
+        let range = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
-            for k in 0..s.len() {
-                let p = chunk * KICK_CHUNK + k;
+            let base = chunk * KICK_CHUNK;
+            let n = s.len();
+            // groups of four disks in vector lanes where the CPU has them (the same bits),
+            // the rest here
+            #[cfg(target_arch = "x86_64")]
+            let done = {
+                let range = crate::fused_avx2::FusedRange {
+                    layout: None,
+                    base,
+                    sums: &[],
+                    recip: &shared.recip[base..base + n],
+                    radius: &radius[base..base + n],
+                    s_build: &shared.s_build[base..base + n],
+                    s: &mut s[..n],
+                    v: &mut v[..n],
+                    omega: &mut omega[..n],
+                    force: &mut force[..n],
+                    torque: &mut torque[..n],
+                    bodies: &mut r[..n],
+                };
+                let (done, largest) =
+                    crate::fused_avx2::run::<false, true>(loops, &constants, range, |k, d2, w| {
+                        note_drift(out, base + k, d2, w)
+                    });
+                // the groups' largest squared displacement, noted as the disk loop would
+                if largest > out.0 {
+                    out.0 = largest;
+                }
+                done
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let done = {
+                let _ = (loops, radius);
+                0
+            };
+            for k in done..n {
+                let p = base + k;
                 let d2 = shared.kick_and_drift(
                     shared.recip[p],
                     shared.s_build[p],
-                    force[p],
-                    torque[p],
+                    force[k],
+                    torque[k],
                     &mut s[k],
                     &mut v[k],
                     &mut omega[k],
@@ -569,7 +636,8 @@ impl Engine {
                 );
                 note_drift(out, p, d2, omega[k]);
             }
-        });
+        };
+        for_each_part(&self.team, &mut parts, range);
         parts
             .into_iter()
             .map(|(_, out)| out)
@@ -605,28 +673,9 @@ impl Engine {
         let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
         let loops = self.loops_in_use();
         #[cfg(target_arch = "x86_64")]
-        let fused_constants = crate::fused_avx2::FusedConstants {
-            kick_dt: kick.0,
-            m: kick.1,
-            l: shared.l,
-            h_mid_inv: shared.h_mid_inv,
-            h1: shared.h1,
-            dt: shared.dt,
-        };
-        let mut parts: Vec<(FusedParts<'_>, (f64, Option<usize>))> = s
-            .chunks_mut(KICK_CHUNK)
-            .zip(v.chunks_mut(KICK_CHUNK))
-            .zip(omega.chunks_mut(KICK_CHUNK))
-            .zip(force.chunks_mut(KICK_CHUNK))
-            .zip(torque.chunks_mut(KICK_CHUNK))
-            .zip(self.bodies.chunks_mut(KICK_CHUNK))
-            .map(|(((((s, v), omega), f), t), r)| ((s, v, omega, f, t, r), (0.0, None)))
-            .collect();
-        let fused = |chunk: usize,
-                     ((s, v, omega, force, torque, r), out): &mut (
-            FusedParts<'_>,
-            (f64, Option<usize>),
-        )| {
+        let fused_constants = shared.vector_constants(kick);
+        let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
+        let fused = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
             let base = chunk * KICK_CHUNK;
             let n = s.len();
@@ -644,7 +693,7 @@ impl Engine {
             // groups of four disks in AVX2 lanes where the CPU has it (the same bits), the
             // rest here
             #[cfg(target_arch = "x86_64")]
-            let (done, largest) = crate::fused_avx2::run(
+            let (done, largest) = crate::fused_avx2::run::<true, true>(
                 loops,
                 &fused_constants,
                 crate::fused_avx2::FusedRange {
@@ -738,15 +787,6 @@ type BlockParts<'a> = (
     &'a mut [f64],
 );
 
-/// A range of disks in the first half of the step: reduced positions, velocities, spins and
-/// the bodies the pair loop reads.
-type DriftParts<'a> = (
-    &'a mut [Vec2],
-    &'a mut [Vec2],
-    &'a mut [f64],
-    &'a mut [Body],
-);
-
 /// Runs `work(k, &mut parts[k])` for every part, on the engine's team if it has one, else on
 /// the current rayon pool.
 fn for_each_part<P: Send>(
@@ -763,11 +803,8 @@ fn for_each_part<P: Send>(
     }
 }
 
-/// A range of disks in the force combination: velocities, spins, net forces and torques.
-type CombineParts<'a> = (&'a mut [Vec2], &'a mut [f64], &'a mut [Vec2], &'a mut [f64]);
-
-/// A range of disks in the fused pass: positions, velocities, spins, net forces, torques,
-/// bodies.
+/// A range of disks of the per-disk passes: positions, velocities, spins, net forces,
+/// torques, bodies.
 type FusedParts<'a> = (
     &'a mut [Vec2],
     &'a mut [Vec2],
@@ -776,6 +813,33 @@ type FusedParts<'a> = (
     &'a mut [f64],
     &'a mut [Body],
 );
+
+/// The disks' arrays cut into the per-disk passes' ranges of [`KICK_CHUNK`] disks.
+fn fused_parts<'a>(
+    s: &'a mut [Vec2],
+    v: &'a mut [Vec2],
+    omega: &'a mut [f64],
+    force: &'a mut [Vec2],
+    torque: &'a mut [f64],
+    bodies: &'a mut [Body],
+) -> Vec<FusedParts<'a>> {
+    s.chunks_mut(KICK_CHUNK)
+        .zip(v.chunks_mut(KICK_CHUNK))
+        .zip(omega.chunks_mut(KICK_CHUNK))
+        .zip(force.chunks_mut(KICK_CHUNK))
+        .zip(torque.chunks_mut(KICK_CHUNK))
+        .zip(bodies.chunks_mut(KICK_CHUNK))
+        .map(|(((((s, v), omega), f), t), r)| (s, v, omega, f, t, r))
+        .collect()
+}
+
+/// A range of disks with its `(largest squared displacement, first non-finite disk)`.
+type NotedPart<'a> = (FusedParts<'a>, (f64, Option<usize>));
+
+/// Each range with its `(largest squared displacement, first non-finite disk)`, to be filled.
+fn with_drift_notes(parts: Vec<FusedParts<'_>>) -> Vec<NotedPart<'_>> {
+    parts.into_iter().map(|part| (part, (0.0, None))).collect()
+}
 
 /// The cell of a step after its advance: `H(t + dt)` and the inverse of the mid-step `H`.
 #[derive(Clone, Copy)]
@@ -831,6 +895,20 @@ impl<'a> DriftInputs<'a> {
             h1: cell.h1,
             h_mid_inv: cell.h_mid_inv,
             dt,
+        }
+    }
+
+    /// The constants of the vector per-disk passes: these drift inputs, after the second half
+    /// kick `(dt, M)` of the ending step (unused by a first half alone).
+    #[cfg(target_arch = "x86_64")]
+    fn vector_constants(&self, (kick_dt, m): (f64, Mat2)) -> crate::fused_avx2::FusedConstants {
+        crate::fused_avx2::FusedConstants {
+            kick_dt,
+            m,
+            l: self.l,
+            h_mid_inv: self.h_mid_inv,
+            h1: self.h1,
+            dt: self.dt,
         }
     }
 

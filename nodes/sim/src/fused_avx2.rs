@@ -1,6 +1,8 @@
-//! The fused pass of [`crate::engine::Engine::run`] (force combination and second half kick of
-//! one step, first half kick and drift of the next) on four disks at a time, one disk per
-//! lane of a 256-bit AVX2 register, on x86-64 CPUs that have AVX2.
+//! The per-disk passes of the engine on four disks at a time, one disk per lane of a 256-bit
+//! AVX2 register, on x86-64 CPUs that have AVX2: the fused pass of
+//! [`crate::engine::Engine::run`] (force combination and second half kick of one step, first
+//! half kick and drift of the next), and each half alone (the passes of
+//! [`crate::engine::Engine::step`]). One source, specialised by two constants, serves all three.
 //!
 //! Every lane performs exactly the IEEE operations of the scalar per-disk code in
 //! `engine.rs` (`combine_and_kick_with` followed by `kick_and_drift`), in the same order:
@@ -65,8 +67,12 @@ pub(crate) struct FusedRange<'a> {
     pub bodies: &'a mut [Body],
 }
 
-/// Runs the fused pass on the full groups of four disks of `r` (all slices as long as `r.s`)
-/// with the vector code of `isa`, if the CPU has its features, and returns the squared
+/// Runs a pass on the full groups of four disks of `r` (all slices as long as `r.s`) with the
+/// vector code of `isa`, if the CPU has its features: with `COMBINE` and `DRIFT` the fused pass
+/// of [`crate::engine::Engine::run`]; with `DRIFT` alone the first half of a step (kick and
+/// drift from the stored `force` and `torque`: `layout`, `sums` and `radius` are not read);
+/// with `COMBINE` alone the force combination and second half kick (`s`, `s_build` and
+/// `bodies` are not touched, `c.l`, `c.h_mid_inv`, `c.h1`, `c.dt` not read). Returns the squared
 /// displacements since the last rebuild of those disks, in disk order, through
 /// `each(k, d2, omega)`; returns the number of disks done (0 for [`PairLoop::Scalar`] or a
 /// CPU without the features: the caller's scalar loop does them all) and the largest squared
@@ -74,7 +80,7 @@ pub(crate) struct FusedRange<'a> {
 /// disks of the other groups (a disk blowing up) go through `each` one by one, in disk order;
 /// the largest `d2` is the same whichever way it is taken, so the result is that of calling
 /// `each` on every disk.
-pub(crate) fn run(
+pub(crate) fn run<const COMBINE: bool, const DRIFT: bool>(
     isa: PairLoop,
     c: &FusedConstants,
     r: FusedRange<'_>,
@@ -86,10 +92,10 @@ pub(crate) fn run(
     match isa {
         // SAFETY: the CPU supports AVX2, AVX-512F and AVX-512VL (`is_available` just above),
         // the requirements of this `target_feature` function.
-        PairLoop::BatchedAvx512Vl => unsafe { groups_avx512vl(c, r, each) },
+        PairLoop::BatchedAvx512Vl => unsafe { groups_avx512vl::<COMBINE, DRIFT>(c, r, each) },
         // SAFETY: the CPU supports AVX2 (`is_available` just above), the only requirement of
         // a `target_feature(enable = "avx2")` function.
-        PairLoop::BatchedAvx2 => unsafe { groups_avx2(c, r, each) },
+        PairLoop::BatchedAvx2 => unsafe { groups_avx2::<COMBINE, DRIFT>(c, r, each) },
         PairLoop::Scalar => (0, 0.0),
     }
 }
@@ -134,7 +140,7 @@ fn times(m: &[__m256d; 4], x: __m256d, y: __m256d) -> (__m256d, __m256d) {
 macro_rules! fused_groups {
     ($name:ident, $features:literal) => {
         #[target_feature(enable = $features)]
-        fn $name(
+        fn $name<const COMBINE: bool, const DRIFT: bool>(
             c: &FusedConstants,
             r: FusedRange<'_>,
             mut each: impl FnMut(usize, f64, f64),
@@ -181,28 +187,43 @@ macro_rules! fused_groups {
             let mut largest = _mm256_setzero_pd();
             for g in (0..full).step_by(GROUP) {
                 let range = g..g + GROUP;
-                // the net force and sum of tangential forces of each disk, entry by entry
-                let (mut fx, mut fy, mut fts) = ([0.0; GROUP], [0.0; GROUP], [0.0; GROUP]);
-                for (q, k) in range.clone().enumerate() {
-                    let sum = match layout {
-                        Some(layout) => layout.disk_sum(sums, base + k),
-                        None => Accumulated::default(),
-                    };
-                    (fx[q], fy[q], fts[q]) = (sum.force.x, sum.force.y, sum.ft_sum);
-                }
-                let (fx, fy, fts) = (load(&fx), load(&fy), load(&fts));
-                // t = -R * ft_sum
-                let neg_radius = neg(load(&radius[range.clone()]));
-                let t = mul(neg_radius, fts);
-                store_split(&mut force[range.clone()], fx, fy);
-                store(&mut torque[range.clone()], t);
-                let (inv_m, inv_i) = load_split(&recip[range.clone()]);
-                // second half kick: v <- M (v + F (0.5 dt / m)), omega += 0.5 dt t / I
-                let (vx, vy) = load_split(&v[range.clone()]);
-                let k = mul(half_kick, inv_m);
-                let (wx, wy) = (add(vx, mul(fx, k)), add(vy, mul(fy, k)));
-                let (vx, vy) = times(&m, wx, wy);
-                let w = add(load(&omega[range.clone()]), mul(mul(half_kick, t), inv_i));
+                let (fx, fy, t, inv_m, inv_i, vx, vy, w) = if COMBINE {
+                    // the net force and sum of tangential forces of each disk, entry by entry
+                    let (mut fx, mut fy, mut fts) = ([0.0; GROUP], [0.0; GROUP], [0.0; GROUP]);
+                    for (q, k) in range.clone().enumerate() {
+                        let sum = match layout {
+                            Some(layout) => layout.disk_sum(sums, base + k),
+                            None => Accumulated::default(),
+                        };
+                        (fx[q], fy[q], fts[q]) = (sum.force.x, sum.force.y, sum.ft_sum);
+                    }
+                    let (fx, fy, fts) = (load(&fx), load(&fy), load(&fts));
+                    // t = -R * ft_sum
+                    let neg_radius = neg(load(&radius[range.clone()]));
+                    let t = mul(neg_radius, fts);
+                    store_split(&mut force[range.clone()], fx, fy);
+                    store(&mut torque[range.clone()], t);
+                    let (inv_m, inv_i) = load_split(&recip[range.clone()]);
+                    // second half kick: v <- M (v + F (0.5 dt / m)), omega += 0.5 dt t / I
+                    let (vx, vy) = load_split(&v[range.clone()]);
+                    let k = mul(half_kick, inv_m);
+                    let (wx, wy) = (add(vx, mul(fx, k)), add(vy, mul(fy, k)));
+                    let (vx, vy) = times(&m, wx, wy);
+                    let w = add(load(&omega[range.clone()]), mul(mul(half_kick, t), inv_i));
+                    if !DRIFT {
+                        store_split(&mut v[range.clone()], vx, vy);
+                        store(&mut omega[range], w);
+                        continue;
+                    }
+                    (fx, fy, t, inv_m, inv_i, vx, vy, w)
+                } else {
+                    // the first half alone: the stored net force and torque
+                    let (fx, fy) = load_split(&force[range.clone()]);
+                    let t = load(&torque[range.clone()]);
+                    let (inv_m, inv_i) = load_split(&recip[range.clone()]);
+                    let (vx, vy) = load_split(&v[range.clone()]);
+                    (fx, fy, t, inv_m, inv_i, vx, vy, load(&omega[range.clone()]))
+                };
                 // first half kick of the next step: v + (F / m - L v) 0.5 dt, omega += 0.5 dt t / I
                 let (lvx, lvy) = times(&l, vx, vy);
                 let vkx = add(vx, mul(sub(mul(fx, inv_m), lvx), half_dt));
@@ -261,10 +282,18 @@ fused_groups!(groups_avx512vl, "avx2,avx512f,avx512vl");
 mod tests {
     use super::*;
 
-    /// One fused pass over eight disks at rest, without forces, in the unit cell: each disk
+    /// [`pass`] of one kind.
+    type Pass = fn(PairLoop, &[Vec2], &[f64]) -> (Vec<(usize, f64, f64)>, usize, f64);
+
+    /// One fused pass (`COMBINE`) or first half of a step over eight disks at rest, without
+    /// forces, in the unit cell: each disk
     /// stays where it is, and its squared displacement since the last rebuild (at the origin)
     /// is `|s|^2`. Returns the `each` calls and the groups' largest displacement.
-    fn pass(isa: PairLoop, s: &[Vec2], omega: &[f64]) -> (Vec<(usize, f64, f64)>, usize, f64) {
+    fn pass<const COMBINE: bool>(
+        isa: PairLoop,
+        s: &[Vec2],
+        omega: &[f64],
+    ) -> (Vec<(usize, f64, f64)>, usize, f64) {
         let n = s.len();
         let (mut s, mut omega) = (s.to_vec(), omega.to_vec());
         let (mut v, mut force, mut torque) =
@@ -293,7 +322,8 @@ mod tests {
             bodies: &mut bodies,
         };
         let mut calls = Vec::new();
-        let (done, largest) = run(isa, &c, range, |k, d2, w| calls.push((k, d2, w)));
+        let (done, largest) =
+            run::<COMBINE, true>(isa, &c, range, |k, d2, w| calls.push((k, d2, w)));
         (calls, done, largest)
     }
 
@@ -303,15 +333,20 @@ mod tests {
             .map(|k| Vec2::new(0.01 * k as f64, 0.02 - 0.001 * k as f64))
             .collect();
         let d2 = |k: usize| s[k].norm_squared();
-        for isa in [PairLoop::BatchedAvx2, PairLoop::BatchedAvx512Vl] {
+        let passes: [(_, Pass); 2] = [("fused", pass::<true>), ("first half", pass::<false>)];
+        for (isa, (what, pass)) in [PairLoop::BatchedAvx2, PairLoop::BatchedAvx512Vl]
+            .into_iter()
+            .flat_map(|isa| passes.map(|p| (isa, p)))
+        {
             if !isa.is_available() {
                 eprintln!("{isa:?} is not available on this CPU: not tested");
                 continue;
             }
+            let isa_what = format!("{isa:?}, {what}");
             // all sound: no call, the largest of all eight
             let (calls, done, largest) = pass(isa, &s, &[0.5; 8]);
-            assert_eq!((calls.len(), done), (0, 8), "{isa:?}");
-            assert_eq!(largest, (0..8).map(d2).fold(0.0, f64::max), "{isa:?}");
+            assert_eq!((calls.len(), done), (0, 8), "{isa_what}");
+            assert_eq!(largest, (0..8).map(d2).fold(0.0, f64::max), "{isa_what}");
             // a NaN spin in the second group, an infinite one in the first
             for (disk, bad) in [(5, f64::NAN), (2, f64::NEG_INFINITY)] {
                 let mut omega = [0.5; 8];
@@ -319,13 +354,17 @@ mod tests {
                 let (calls, _, largest) = pass(isa, &s, &omega);
                 let group = disk / GROUP * GROUP;
                 let keys: Vec<usize> = calls.iter().map(|c| c.0).collect();
-                assert_eq!(keys, (group..group + GROUP).collect::<Vec<_>>(), "{isa:?}");
+                assert_eq!(
+                    keys,
+                    (group..group + GROUP).collect::<Vec<_>>(),
+                    "{isa_what}"
+                );
                 for &(k, got, w) in &calls {
-                    assert_eq!(got.to_bits(), d2(k).to_bits(), "{isa:?}, disk {k}");
-                    assert_eq!(w.is_finite(), k != disk, "{isa:?}, disk {k}");
+                    assert_eq!(got.to_bits(), d2(k).to_bits(), "{isa_what}, disk {k}");
+                    assert_eq!(w.is_finite(), k != disk, "{isa_what}, disk {k}");
                 }
                 let sound = (0..8).filter(|k| k / GROUP * GROUP != group);
-                assert_eq!(largest, sound.map(d2).fold(0.0, f64::max), "{isa:?}");
+                assert_eq!(largest, sound.map(d2).fold(0.0, f64::max), "{isa_what}");
             }
         }
     }
