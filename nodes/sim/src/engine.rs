@@ -315,7 +315,6 @@ impl Engine {
             cell,
             law,
             neighbors,
-            step,
             dt,
             ..
         } = state;
@@ -365,10 +364,16 @@ impl Engine {
             .into_iter()
             .map(|(_, w)| w)
             .fold(WorstOverlap::default(), crate::forces::worse);
+        self.check_overlap(state, worst)?;
+        Ok(worst.ratio)
+    }
+
+    /// The blow-up error of a force pass whose worst overlap is `worst`, if beyond the limit.
+    fn check_overlap(&self, state: &SimState, worst: WorstOverlap) -> SimResult<()> {
         if worst.ratio.is_nan() || worst.ratio > self.limits.max_overlap {
-            let p = neighbors.pairs[worst.pair];
+            let p = state.neighbors.pairs[worst.pair];
             return Err(SimError::BlowUp {
-                step: *step,
+                step: state.step,
                 quantity: "overlap / smaller diameter",
                 subject: format!(
                     "contact {} (disks {} and {}, image shift ({}, {}))",
@@ -379,7 +384,7 @@ impl Engine {
                 cause: "time step too large for the stiffness (lower `time_step.c`), a servo driving the cell too fast (raise `servo.relax_periods`, lower its rate cap), or kappa too small for the pressure",
             });
         }
-        Ok(worst.ratio)
+        Ok(())
     }
 
     /// Net force and torque of every disk from the blocks' buffers (added in block order) and
@@ -675,73 +680,16 @@ impl Engine {
         #[cfg(target_arch = "x86_64")]
         let fused_constants = shared.vector_constants(kick);
         let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
+        let pass = FusedPass {
+            combine: &combine,
+            shared: &shared,
+            loops,
+            #[cfg(target_arch = "x86_64")]
+            constants: &fused_constants,
+        };
         let fused = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
-            let base = chunk * KICK_CHUNK;
-            let n = s.len();
-            // every slice cut to the range's `n` disks, so that the loop checks no bounds
-            let (v, omega, force, torque, r) = (
-                &mut v[..n],
-                &mut omega[..n],
-                &mut force[..n],
-                &mut torque[..n],
-                &mut r[..n],
-            );
-            let recip = &combine.recip[base..base + n];
-            let radius = &combine.radius[base..base + n];
-            let s_build = &shared.s_build[base..base + n];
-            // groups of four disks in AVX2 lanes where the CPU has it (the same bits), the
-            // rest here
-            #[cfg(target_arch = "x86_64")]
-            let (done, largest) = crate::fused_avx2::run::<true, true>(
-                loops,
-                &fused_constants,
-                crate::fused_avx2::FusedRange {
-                    layout: combine.layout,
-                    base,
-                    sums: combine.sums,
-                    recip,
-                    radius,
-                    s_build,
-                    s: &mut s[..],
-                    v: &mut v[..],
-                    omega: &mut omega[..],
-                    force: &mut force[..],
-                    torque: &mut torque[..],
-                    bodies: &mut r[..],
-                },
-                |k, d2, w| note_drift(out, base + k, d2, w),
-            );
-            // the groups' largest squared displacement, noted as the disk loop would
-            #[cfg(target_arch = "x86_64")]
-            if largest > out.0 {
-                out.0 = largest;
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            let done = 0;
-            for k in done..n {
-                let p = base + k;
-                combine.combine_and_kick_with(
-                    combine.net(p),
-                    radius[k],
-                    recip[k],
-                    &mut v[k],
-                    &mut omega[k],
-                    &mut force[k],
-                    &mut torque[k],
-                );
-                let d2 = shared.kick_and_drift(
-                    recip[k],
-                    s_build[k],
-                    force[k],
-                    torque[k],
-                    &mut s[k],
-                    &mut v[k],
-                    &mut omega[k],
-                    &mut r[k],
-                );
-                note_drift(out, p, d2, omega[k]);
-            }
+            pass.disks(chunk * KICK_CHUNK, s, v, omega, force, torque, r, out);
         };
         for_each_part(&self.team, &mut parts, fused);
         parts
@@ -839,6 +787,98 @@ type NotedPart<'a> = (FusedParts<'a>, (f64, Option<usize>));
 /// Each range with its `(largest squared displacement, first non-finite disk)`, to be filled.
 fn with_drift_notes(parts: Vec<FusedParts<'_>>) -> Vec<NotedPart<'_>> {
     parts.into_iter().map(|part| (part, (0.0, None))).collect()
+}
+
+/// The fused pass (force combination and second half kick of one step, first half kick and
+/// drift of the next) over a range of disks.
+struct FusedPass<'a> {
+    combine: &'a CombineInputs<'a>,
+    shared: &'a DriftInputs<'a>,
+    loops: PairLoop,
+    #[cfg(target_arch = "x86_64")]
+    constants: &'a crate::fused_avx2::FusedConstants,
+}
+
+impl FusedPass<'_> {
+    /// The disks `base..base + s.len()` (every slice starts at disk `base` and is at least as
+    /// long as `s`), their drift noted into `out`.
+    #[allow(clippy::too_many_arguments)]
+    fn disks(
+        &self,
+        base: usize,
+        s: &mut [Vec2],
+        v: &mut [Vec2],
+        omega: &mut [f64],
+        force: &mut [Vec2],
+        torque: &mut [f64],
+        r: &mut [Body],
+        out: &mut (f64, Option<usize>),
+    ) {
+        let n = s.len();
+        // every slice cut to the range's `n` disks, so that the loop checks no bounds
+        let (v, omega, force, torque, r) = (
+            &mut v[..n],
+            &mut omega[..n],
+            &mut force[..n],
+            &mut torque[..n],
+            &mut r[..n],
+        );
+        let recip = &self.combine.recip[base..base + n];
+        let radius = &self.combine.radius[base..base + n];
+        let s_build = &self.shared.s_build[base..base + n];
+        // groups of four disks in AVX2 lanes where the CPU has it (the same bits), the
+        // rest here
+        #[cfg(target_arch = "x86_64")]
+        let (done, largest) = crate::fused_avx2::run::<true, true>(
+            self.loops,
+            self.constants,
+            crate::fused_avx2::FusedRange {
+                layout: self.combine.layout,
+                base,
+                sums: self.combine.sums,
+                recip,
+                radius,
+                s_build,
+                s: &mut s[..],
+                v: &mut v[..],
+                omega: &mut omega[..],
+                force: &mut force[..],
+                torque: &mut torque[..],
+                bodies: &mut r[..],
+            },
+            |k, d2, w| note_drift(out, base + k, d2, w),
+        );
+        // the groups' largest squared displacement, noted as the disk loop would
+        #[cfg(target_arch = "x86_64")]
+        if largest > out.0 {
+            out.0 = largest;
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = 0;
+        for k in done..n {
+            let p = base + k;
+            self.combine.combine_and_kick_with(
+                self.combine.net(p),
+                radius[k],
+                recip[k],
+                &mut v[k],
+                &mut omega[k],
+                &mut force[k],
+                &mut torque[k],
+            );
+            let d2 = self.shared.kick_and_drift(
+                recip[k],
+                s_build[k],
+                force[k],
+                torque[k],
+                &mut s[k],
+                &mut v[k],
+                &mut omega[k],
+                &mut r[k],
+            );
+            note_drift(out, p, d2, omega[k]);
+        }
+    }
 }
 
 /// The cell of a step after its advance: `H(t + dt)` and the inverse of the mid-step `H`.
