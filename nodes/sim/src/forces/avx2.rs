@@ -204,6 +204,13 @@ macro_rules! batched_pass {
                             Ok(p) => p,
                             Err(_) => unreachable!("exact chunks of LANES pairs"),
                         };
+                        // the leading edge of the disks `j` to come, some 256 disks ahead of
+                        // this batch's first `i` (a hint: nothing is read)
+                        {
+                            let ahead = bodies.as_ptr().wrapping_add(p[0].i as usize + 256);
+                            _mm_prefetch::<_MM_HINT_T0>(ahead.cast());
+                            _mm_prefetch::<_MM_HINT_T0>(ahead.cast::<i8>().wrapping_add(64));
+                        }
                         let bi = p.map(|q| body(q.i));
                         // per-pair dashpots first, out of line, while few registers are live
                         let alpha = if DAMPED && self.per_pair_alpha {
