@@ -91,10 +91,10 @@ impl Journal {
         };
         j.sessions += 1;
         for e in j.entries.values_mut() {
-            if e.status == Status::Running {
-                if let Some(a) = e.attempts.last_mut() {
-                    a.outcome = "interrupted (re-queued on resume)".into();
-                }
+            if e.status == Status::Running
+                && let Some(a) = e.attempts.last_mut()
+            {
+                a.outcome = "interrupted (re-queued on resume)".into();
             }
         }
         Ok(j)
