@@ -242,6 +242,8 @@ impl Engine {
             p.len(),
         ];
         if key != self.cache_key {
+            // a state new to this engine: its list may come from a checkpoint
+            state.neighbors.check(p.len())?;
             self.r_max = p.max_radius();
             self.reciprocals = p
                 .mass

@@ -111,6 +111,46 @@ impl NeighborList {
         Ok(())
     }
 
+    /// Checks a list that did not come from [`NeighborList::rebuild`] (one read back from a
+    /// checkpoint) against a packing of `disks` disks: one contact state per pair, and every
+    /// pair `i < j < disks`. An error names the field and the allowed range.
+    pub fn check(&self, disks: usize) -> SimResult<()> {
+        let pairs = self.pairs.len();
+        for (field, len) in [
+            ("neighbors.ut", self.ut.len()),
+            ("neighbors.fnorm", self.fnorm.len()),
+            ("neighbors.ftan", self.ftan.len()),
+        ] {
+            if len != pairs {
+                return Err(SimError::invalid(
+                    format!("{field} (length)"),
+                    len,
+                    format!("{pairs}, one entry per pair"),
+                ));
+            }
+        }
+        if self.builds > 0 && self.s_build.len() != disks {
+            return Err(SimError::invalid(
+                "neighbors.s_build (length)",
+                self.s_build.len(),
+                format!("{disks}, one entry per disk"),
+            ));
+        }
+        if let Some((k, p)) = self
+            .pairs
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.i >= p.j || p.j as usize >= disks)
+        {
+            return Err(SimError::invalid(
+                format!("neighbors.pairs[{k}] (disks i, j)"),
+                format!("({}, {})", p.i, p.j),
+                format!("i < j < {disks}"),
+            ));
+        }
+        Ok(())
+    }
+
     /// The layout of the force pass's block sums for the current pairs over `disks` disks
     /// (made at each build, or here for a list that has none, such as one read back from a
     /// checkpoint), with the pairs and their contact state: `(layout, pairs, u_T, F_N, F_T)`.

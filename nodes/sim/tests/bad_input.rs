@@ -198,3 +198,28 @@ fn force_block_counts_outside_1_to_4096_are_refused() {
     };
     assert!(message(spec.initial_lab()).contains("`force_blocks` = 0"));
 }
+
+#[test]
+fn a_checkpointed_pair_list_that_does_not_fit_the_packing_is_refused() {
+    // a list read back from a checkpoint is checked when an engine first sees the state: a
+    // pair naming a disk beyond the packing, or a contact state of the wrong length, is an
+    // error naming the field and the allowed range, not a panic in the force pass
+    let n = a4_lab().sim.particles.len();
+    let mut lab = a4_lab();
+    lab.sim.neighbors.pairs[3].j = n as u32;
+    let m = message(Engine::new().step(&mut lab.sim, &Mat2::zeros()));
+    assert!(
+        m.contains("neighbors.pairs[3]") && m.contains(&format!("i < j < {n}")),
+        "{m}"
+    );
+    let mut lab = a4_lab();
+    lab.sim.neighbors.ut.pop();
+    let m = message(Engine::new().run(&mut lab.sim, &Mat2::zeros(), 5));
+    assert!(
+        m.contains("neighbors.ut") && m.contains("one entry per pair"),
+        "{m}"
+    );
+    // the fixture itself passes
+    let mut lab = a4_lab();
+    Engine::new().step(&mut lab.sim, &Mat2::zeros()).unwrap();
+}
