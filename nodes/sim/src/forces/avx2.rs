@@ -4,7 +4,9 @@
 //! Each disk's values are read with two 256-bit loads (`[x, y, v_x, v_y]` and
 //! `[v_y, omega, R, 1/2R]`) and transposed into one register per quantity. The arithmetic is
 //! that of [`Kernel::pair`] operation for operation (no FMA: none is enabled); branches become
-//! masks, and lanes whose pair is not touching are set to the scalar outcome.
+//! masks, and lanes whose pair is not touching are set to the scalar outcome. The pass is
+//! compiled twice from one source ([`Kernel::pass_avx2`], [`Kernel::pass_avx512vl`]): with
+//! AVX2 alone, and with AVX-512F/VL for their 32 vector registers.
 
 use std::arch::x86_64::*;
 
@@ -82,7 +84,7 @@ unsafe fn scatter(acc: &mut [Accumulated], entries: [[usize; 2]; LANES], f: [__m
     }
 }
 
-/// The per-pass constants of [`Kernel::pass_avx2`], each broadcast to all lanes once per pass
+/// The per-pass constants of the batched pass ([`Kernel::pass_avx2`]), each broadcast to all lanes once per pass
 /// instead of once per batch.
 pub(super) struct Splats {
     a1x: __m256d,

@@ -21,7 +21,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 struct Args {
     /// Scene file (TOML), e.g. launch_scripts/small.toml.
     scene: PathBuf,
-    /// Output directory; the run goes to <output>/<scene name>.
+    /// Output directory; the run goes to `<output>/<scene name>`.
     #[arg(long, default_value = "runs")]
     output: PathBuf,
     /// Worker threads (0 = all cores).
