@@ -408,57 +408,36 @@ impl Engine {
             layout: state.neighbors.force_blocks(),
             kick,
         };
-        let s_build = &state.neighbors.s_build;
-        let loops = self.loops_in_use();
+        // the drift inputs are not read by the combination alone
+        let shared = DriftInputs {
+            s_build: &state.neighbors.s_build,
+            l: Mat2::zeros(),
+            h1: Mat2::zeros(),
+            h_mid_inv: Mat2::zeros(),
+            dt: 0.0,
+        };
+        #[cfg(target_arch = "x86_64")]
+        let constants = shared.vector_constants(kick.unwrap_or((0.0, Mat2::identity())));
+        let pass = FusedPass {
+            combine: &combine,
+            shared: &shared,
+            loops: self.loops_in_use(),
+            #[cfg(target_arch = "x86_64")]
+            constants: &constants,
+        };
         let mut parts = fused_parts(s, v, omega, force, torque, &mut self.bodies);
         let range = |chunk: usize, (s, v, omega, force, torque, r): &mut FusedParts<'_>| {
-            let base = chunk * KICK_CHUNK;
-            let n = v.len();
-            // groups of four disks in vector lanes where the CPU has them (the same bits),
-            // with a kick; the rest here
-            #[cfg(target_arch = "x86_64")]
-            let done = match kick {
-                Some((kick_dt, m)) => {
-                    let constants = crate::fused_avx2::FusedConstants {
-                        kick_dt,
-                        m,
-                        l: Mat2::zeros(),
-                        h_mid_inv: Mat2::zeros(),
-                        h1: Mat2::zeros(),
-                        dt: 0.0,
-                    };
-                    let range = crate::fused_avx2::FusedRange {
-                        layout: combine.layout,
-                        base,
-                        sums: combine.sums,
-                        recip: &combine.recip[base..base + n],
-                        radius: &combine.radius[base..base + n],
-                        s_build: &s_build[base..base + n],
-                        s: &mut s[..n],
-                        v: &mut v[..n],
-                        omega: &mut omega[..n],
-                        force: &mut force[..n],
-                        torque: &mut torque[..n],
-                        bodies: &mut r[..n],
-                    };
-                    crate::fused_avx2::run::<true, false>(loops, &constants, range, |_, _, _| {}).0
-                }
-                None => 0,
-            };
-            #[cfg(not(target_arch = "x86_64"))]
-            let done = {
-                let _ = (loops, s, s_build, r);
-                0
-            };
-            for k in done..n {
-                combine.combine_and_kick(
-                    base + k,
-                    &mut v[k],
-                    &mut omega[k],
-                    &mut force[k],
-                    &mut torque[k],
-                );
-            }
+            let mut unused = (0.0, None);
+            pass.disks::<true, false>(
+                chunk * KICK_CHUNK,
+                s,
+                v,
+                omega,
+                force,
+                torque,
+                r,
+                &mut unused,
+            );
         };
         for_each_part(&self.team, &mut parts, range);
     }
@@ -586,63 +565,28 @@ impl Engine {
             torque,
             ..
         } = &mut state.particles;
-        let radius: &[f64] = radius;
-        let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
-        let loops = self.loops_in_use();
+        // the first half reads the stored net forces: no sums
+        let combine = CombineInputs {
+            recip: &self.reciprocals,
+            radius,
+            sums: &[],
+            layout: None,
+            kick: None,
+        };
+        let shared = DriftInputs::new(&state.neighbors, l, cell, state.dt);
         #[cfg(target_arch = "x86_64")]
         let constants = shared.vector_constants((0.0, Mat2::identity()));
+        let pass = FusedPass {
+            combine: &combine,
+            shared: &shared,
+            loops: self.loops_in_use(),
+            #[cfg(target_arch = "x86_64")]
+            constants: &constants,
+        };
         let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
         let range = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
-            let base = chunk * KICK_CHUNK;
-            let n = s.len();
-            // groups of four disks in vector lanes where the CPU has them (the same bits),
-            // the rest here
-            #[cfg(target_arch = "x86_64")]
-            let done = {
-                let range = crate::fused_avx2::FusedRange {
-                    layout: None,
-                    base,
-                    sums: &[],
-                    recip: &shared.recip[base..base + n],
-                    radius: &radius[base..base + n],
-                    s_build: &shared.s_build[base..base + n],
-                    s: &mut s[..n],
-                    v: &mut v[..n],
-                    omega: &mut omega[..n],
-                    force: &mut force[..n],
-                    torque: &mut torque[..n],
-                    bodies: &mut r[..n],
-                };
-                let (done, largest) =
-                    crate::fused_avx2::run::<false, true>(loops, &constants, range, |k, d2, w| {
-                        note_drift(out, base + k, d2, w)
-                    });
-                // the groups' largest squared displacement, noted as the disk loop would
-                if largest > out.0 {
-                    out.0 = largest;
-                }
-                done
-            };
-            #[cfg(not(target_arch = "x86_64"))]
-            let done = {
-                let _ = (loops, radius);
-                0
-            };
-            for k in done..n {
-                let p = base + k;
-                let d2 = shared.kick_and_drift(
-                    shared.recip[p],
-                    shared.s_build[p],
-                    force[k],
-                    torque[k],
-                    &mut s[k],
-                    &mut v[k],
-                    &mut omega[k],
-                    &mut r[k],
-                );
-                note_drift(out, p, d2, omega[k]);
-            }
+            pass.disks::<false, true>(chunk * KICK_CHUNK, s, v, omega, force, torque, r, out);
         };
         for_each_part(&self.team, &mut parts, range);
         parts
@@ -677,21 +621,20 @@ impl Engine {
             layout: state.neighbors.force_blocks(),
             kick: Some(kick),
         };
-        let shared = DriftInputs::new(&self.reciprocals, &state.neighbors, l, cell, state.dt);
-        let loops = self.loops_in_use();
+        let shared = DriftInputs::new(&state.neighbors, l, cell, state.dt);
         #[cfg(target_arch = "x86_64")]
         let fused_constants = shared.vector_constants(kick);
-        let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
         let pass = FusedPass {
             combine: &combine,
             shared: &shared,
-            loops,
+            loops: self.loops_in_use(),
             #[cfg(target_arch = "x86_64")]
             constants: &fused_constants,
         };
+        let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
         let fused = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
-            pass.disks(chunk * KICK_CHUNK, s, v, omega, force, torque, r, out);
+            pass.disks::<true, true>(chunk * KICK_CHUNK, s, v, omega, force, torque, r, out);
         };
         for_each_part(&self.team, &mut parts, fused);
         parts
@@ -791,10 +734,12 @@ fn with_drift_notes(parts: Vec<FusedParts<'_>>) -> Vec<NotedPart<'_>> {
     parts.into_iter().map(|part| (part, (0.0, None))).collect()
 }
 
-/// The fused pass (force combination and second half kick of one step, first half kick and
-/// drift of the next) over a range of disks.
+/// The per-disk passes over a range of disks: the force combination and second half kick of
+/// one step, the first half kick and drift of the next, or both (the fused pass).
 struct FusedPass<'a> {
+    /// The combination's inputs (its sums and layout unused by a first half alone).
     combine: &'a CombineInputs<'a>,
+    /// The first half's inputs (unused by a combination alone).
     shared: &'a DriftInputs<'a>,
     loops: PairLoop,
     #[cfg(target_arch = "x86_64")]
@@ -803,9 +748,12 @@ struct FusedPass<'a> {
 
 impl FusedPass<'_> {
     /// The disks `base..base + s.len()` (every slice starts at disk `base` and is at least as
-    /// long as `s`), their drift noted into `out`.
+    /// long as `s`): with `COMBINE`, the combination and, with a kick, the second half kick
+    /// ([`CombineInputs::combine_and_kick_with`]); with `DRIFT`, then the first half
+    /// ([`DriftInputs::kick_and_drift`]), each disk's drift noted into `out`. Groups of four
+    /// disks go through the vector code where the CPU has it (the same bits), the rest here.
     #[allow(clippy::too_many_arguments)]
-    fn disks(
+    fn disks<const COMBINE: bool, const DRIFT: bool>(
         &self,
         base: usize,
         s: &mut [Vec2],
@@ -828,57 +776,64 @@ impl FusedPass<'_> {
         let recip = &self.combine.recip[base..base + n];
         let radius = &self.combine.radius[base..base + n];
         let s_build = &self.shared.s_build[base..base + n];
-        // groups of four disks in AVX2 lanes where the CPU has it (the same bits), the
-        // rest here
+        // the vector combination always kicks: the combination alone stays scalar
         #[cfg(target_arch = "x86_64")]
-        let (done, largest) = crate::fused_avx2::run::<true, true>(
-            self.loops,
-            self.constants,
-            crate::fused_avx2::FusedRange {
-                layout: self.combine.layout,
-                base,
-                sums: self.combine.sums,
-                recip,
-                radius,
-                s_build,
-                s: &mut s[..],
-                v: &mut v[..],
-                omega: &mut omega[..],
-                force: &mut force[..],
-                torque: &mut torque[..],
-                bodies: &mut r[..],
-            },
-            |k, d2, w| note_drift(out, base + k, d2, w),
-        );
-        // the groups' largest squared displacement, noted as the disk loop would
-        #[cfg(target_arch = "x86_64")]
-        if largest > out.0 {
-            out.0 = largest;
-        }
+        let done = if COMBINE && self.combine.kick.is_none() {
+            0
+        } else {
+            let (done, largest) = crate::fused_avx2::run::<COMBINE, DRIFT>(
+                self.loops,
+                self.constants,
+                crate::fused_avx2::FusedRange {
+                    layout: self.combine.layout,
+                    base,
+                    sums: self.combine.sums,
+                    recip,
+                    radius,
+                    s_build,
+                    s: &mut s[..],
+                    v: &mut v[..],
+                    omega: &mut omega[..],
+                    force: &mut force[..],
+                    torque: &mut torque[..],
+                    bodies: &mut r[..],
+                },
+                |k, d2, w| note_drift(out, base + k, d2, w),
+            );
+            // the groups' largest squared displacement, noted as the disk loop would
+            if largest > out.0 {
+                out.0 = largest;
+            }
+            done
+        };
         #[cfg(not(target_arch = "x86_64"))]
         let done = 0;
         for k in done..n {
             let p = base + k;
-            self.combine.combine_and_kick_with(
-                self.combine.net(p),
-                radius[k],
-                recip[k],
-                &mut v[k],
-                &mut omega[k],
-                &mut force[k],
-                &mut torque[k],
-            );
-            let d2 = self.shared.kick_and_drift(
-                recip[k],
-                s_build[k],
-                force[k],
-                torque[k],
-                &mut s[k],
-                &mut v[k],
-                &mut omega[k],
-                &mut r[k],
-            );
-            note_drift(out, p, d2, omega[k]);
+            if COMBINE {
+                self.combine.combine_and_kick_with(
+                    self.combine.net(p),
+                    radius[k],
+                    recip[k],
+                    &mut v[k],
+                    &mut omega[k],
+                    &mut force[k],
+                    &mut torque[k],
+                );
+            }
+            if DRIFT {
+                let d2 = self.shared.kick_and_drift(
+                    recip[k],
+                    s_build[k],
+                    force[k],
+                    torque[k],
+                    &mut s[k],
+                    &mut v[k],
+                    &mut omega[k],
+                    &mut r[k],
+                );
+                note_drift(out, p, d2, omega[k]);
+            }
         }
     }
 }
@@ -913,7 +868,6 @@ fn second_kick_matrix(l: &Mat2, dt: f64) -> Mat2 {
 
 /// What every disk of the first half of the step reads besides its own state.
 struct DriftInputs<'a> {
-    recip: &'a [[f64; 2]],
     s_build: &'a [Vec2],
     l: Mat2,
     h1: Mat2,
@@ -923,15 +877,8 @@ struct DriftInputs<'a> {
 
 impl<'a> DriftInputs<'a> {
     /// The inputs of a step under `l` whose cell advanced to `cell`.
-    fn new(
-        recip: &'a [[f64; 2]],
-        neighbors: &'a NeighborList,
-        l: &Mat2,
-        cell: CellStep,
-        dt: f64,
-    ) -> Self {
+    fn new(neighbors: &'a NeighborList, l: &Mat2, cell: CellStep, dt: f64) -> Self {
         DriftInputs {
-            recip,
             s_build: &neighbors.s_build,
             l: *l,
             h1: cell.h1,
@@ -1029,29 +976,6 @@ struct CombineInputs<'a> {
 }
 
 impl CombineInputs<'_> {
-    /// Net force and torque of disk `p` from its entries in the blocks' sums, added in block
-    /// order, and, with a kick `(dt, M)`, its second half kick `v' <- M (v' + dt/2 F/m)`,
-    /// `omega += dt/2 T/I`.
-    #[inline(always)]
-    fn combine_and_kick(
-        &self,
-        p: usize,
-        v: &mut Vec2,
-        omega: &mut f64,
-        force: &mut Vec2,
-        torque: &mut f64,
-    ) {
-        self.combine_and_kick_with(
-            self.net(p),
-            self.radius[p],
-            self.recip[p],
-            v,
-            omega,
-            force,
-            torque,
-        );
-    }
-
     /// Disk `p`'s net sums from the blocks' buffers (zero before any force pass).
     #[inline(always)]
     fn net(&self, p: usize) -> Accumulated {
@@ -1061,9 +985,10 @@ impl CombineInputs<'_> {
         }
     }
 
-    /// [`CombineInputs::combine_and_kick`] of a disk of net sums `sum`, radius `radius` and
-    /// `[1/m, 1/I]`, written on components (the operations of the matrix and vector products,
-    /// in their order).
+    /// Net force and torque of a disk of net sums `sum` (its entries in the blocks' sums,
+    /// added in block order), radius `radius` and `[1/m, 1/I]`, and, with a kick `(dt, M)`,
+    /// its second half kick `v' <- M (v' + dt/2 F/m)`, `omega += dt/2 T/I`, written on
+    /// components (the operations of the matrix and vector products, in their order).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn combine_and_kick_with(
