@@ -416,15 +416,7 @@ impl Engine {
             h_mid_inv: Mat2::zeros(),
             dt: 0.0,
         };
-        #[cfg(target_arch = "x86_64")]
-        let constants = shared.vector_constants(kick.unwrap_or((0.0, Mat2::identity())));
-        let pass = FusedPass {
-            combine: &combine,
-            shared: &shared,
-            loops: self.loops_in_use(),
-            #[cfg(target_arch = "x86_64")]
-            constants: &constants,
-        };
+        let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
         let mut parts = fused_parts(s, v, omega, force, torque, &mut self.bodies);
         let range = |chunk: usize, (s, v, omega, force, torque, r): &mut FusedParts<'_>| {
             let mut unused = (0.0, None);
@@ -574,15 +566,7 @@ impl Engine {
             kick: None,
         };
         let shared = DriftInputs::new(&state.neighbors, l, cell, state.dt);
-        #[cfg(target_arch = "x86_64")]
-        let constants = shared.vector_constants((0.0, Mat2::identity()));
-        let pass = FusedPass {
-            combine: &combine,
-            shared: &shared,
-            loops: self.loops_in_use(),
-            #[cfg(target_arch = "x86_64")]
-            constants: &constants,
-        };
+        let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
         let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
         let range = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
@@ -622,15 +606,7 @@ impl Engine {
             kick: Some(kick),
         };
         let shared = DriftInputs::new(&state.neighbors, l, cell, state.dt);
-        #[cfg(target_arch = "x86_64")]
-        let fused_constants = shared.vector_constants(kick);
-        let pass = FusedPass {
-            combine: &combine,
-            shared: &shared,
-            loops: self.loops_in_use(),
-            #[cfg(target_arch = "x86_64")]
-            constants: &fused_constants,
-        };
+        let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
         let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
         let fused = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
@@ -743,10 +719,21 @@ struct FusedPass<'a> {
     shared: &'a DriftInputs<'a>,
     loops: PairLoop,
     #[cfg(target_arch = "x86_64")]
-    constants: &'a crate::fused_avx2::FusedConstants,
+    constants: crate::fused_avx2::FusedConstants,
 }
 
-impl FusedPass<'_> {
+impl<'a> FusedPass<'a> {
+    /// The passes of `combine` (its kick, if any) and `shared`, with the code `loops`.
+    fn new(combine: &'a CombineInputs<'a>, shared: &'a DriftInputs<'a>, loops: PairLoop) -> Self {
+        FusedPass {
+            combine,
+            shared,
+            loops,
+            #[cfg(target_arch = "x86_64")]
+            constants: shared.vector_constants(combine.kick.unwrap_or((0.0, Mat2::identity()))),
+        }
+    }
+
     /// The disks `base..base + s.len()` (every slice starts at disk `base` and is at least as
     /// long as `s`): with `COMBINE`, the combination and, with a kick, the second half kick
     /// ([`CombineInputs::combine_and_kick_with`]); with `DRIFT`, then the first half
@@ -783,7 +770,7 @@ impl FusedPass<'_> {
         } else {
             let (done, largest) = crate::fused_avx2::run::<COMBINE, DRIFT>(
                 self.loops,
-                self.constants,
+                &self.constants,
                 crate::fused_avx2::FusedRange {
                     layout: self.combine.layout,
                     base,
