@@ -487,18 +487,34 @@ fn read(path: &Path) -> String {
 
 /// Waits until `cond` holds for the text of `path`; panics naming `what` after `timeout`.
 fn wait_log(path: &Path, what: &str, timeout: Duration, cond: impl Fn(&str) -> bool) -> String {
+    wait_log_showing(path, what, timeout, cond, &[])
+}
+
+/// [`wait_log`], whose panic also shows the logs `also` (the other side of an exchange).
+fn wait_log_showing(
+    path: &Path,
+    what: &str,
+    timeout: Duration,
+    cond: impl Fn(&str) -> bool,
+    also: &[&Path],
+) -> String {
     let t0 = Instant::now();
     loop {
         let text = read(path);
         if cond(&text) {
             return text;
         }
-        assert!(
-            t0.elapsed() < timeout,
-            "{what}: not within {:.0} s; {}:\n{text}",
-            timeout.as_secs_f64(),
-            path.display()
-        );
+        if t0.elapsed() >= timeout {
+            let others: String = also
+                .iter()
+                .map(|p| format!("\n{}:\n{}", p.display(), read(p)))
+                .collect();
+            panic!(
+                "{what}: not within {:.0} s; {}:\n{text}{others}",
+                timeout.as_secs_f64(),
+                path.display()
+            );
+        }
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -746,12 +762,16 @@ fn a_partition_requeues_the_remote_probe_and_the_late_reply_is_discarded() {
     );
     // the remote simulator stays paused: the new link's cancel stops it, and the old job's
     // cancelled answer is the late reply
-    let log = wait_log(
+    let log = wait_log_showing(
         &link_log,
         "the new link discards the old job's late reply",
         Duration::from_secs(120),
         |t| t.contains(&format!("discarded a late reply for job {old_job} ")),
+        &[&agent_log],
     );
+    if std::env::var_os("DEM_TEST_SHOW_LOGS").is_some() {
+        eprintln!("{}:\n{}", agent_log.display(), read(&agent_log));
+    }
     eprintln!(
         "{}",
         log.lines()

@@ -94,7 +94,7 @@ fn wait_for(
     if spin >= slice {
         return Ok(());
     }
-    match listener.timed_wait(|_| {}, slice) {
+    match ports::wait_at_most(listener, slice) {
         Ok(_) => Ok(()),
         // a signal interrupted the wait: the caller checks its stop flag
         Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),

@@ -678,7 +678,9 @@ impl Worker {
     /// falls back to a 2 ms sleep (the caller polls).
     fn wait_answered(&self, timeout: Duration) {
         use iceoryx2::port::listener::ListenerWaitError;
-        match self.answered.timed_wait(|_| {}, timeout) {
+        // a timeout that ran down to nothing must not reach iceoryx2's timed_wait, where it
+        // means "no timeout": the job could then be waited for forever
+        match dem_bus::ports::wait_at_most(&self.answered, timeout) {
             Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
             Err(_) => std::thread::sleep(Duration::from_millis(2).min(timeout)),
         }

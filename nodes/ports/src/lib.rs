@@ -287,6 +287,29 @@ pub fn event(node: &Node<Svc>, run: &str, topic: &str) -> Result<EventFactory> {
         .with_context(|| format!("opening event service {name}"))
 }
 
+/// The shortest wait [`wait_at_most`] hands to the listener. iceoryx2's listener waits with
+/// `SO_RCVTIMEO`, which takes whole microseconds, and a zero `SO_RCVTIMEO` means no timeout at
+/// all: a wait shorter than this would block until the next notification, perhaps forever.
+pub const SHORTEST_WAIT: std::time::Duration = std::time::Duration::from_micros(1);
+
+/// Blocks on `listener` until a notification arrives or `timeout` has passed, and returns how
+/// many notifications were taken. A `timeout` shorter than [`SHORTEST_WAIT`] (for instance
+/// one computed as a deadline minus the time already spent, which saturates at zero) only
+/// takes what is pending and never blocks: iceoryx2's `timed_wait` would wait forever there.
+/// A signal ends the wait early with [`ListenerWaitError::InterruptSignal`].
+///
+/// [`ListenerWaitError::InterruptSignal`]: iceoryx2::port::listener::ListenerWaitError
+pub fn wait_at_most(
+    listener: &iceoryx2::port::listener::Listener<Svc>,
+    timeout: std::time::Duration,
+) -> Result<u64, iceoryx2::port::listener::ListenerWaitError> {
+    if timeout < SHORTEST_WAIT {
+        listener.try_wait(|_| {})
+    } else {
+        listener.timed_wait(|_| {}, timeout)
+    }
+}
+
 /// A node named `name` (a ROS 2 style node name) that leaves signal handling to the caller.
 pub fn node(name: &str) -> Result<Node<Svc>> {
     // the defaults are what we use: say nothing about a missing config file unless asked
