@@ -44,7 +44,7 @@ use anyhow::{Context, Result, bail, ensure};
 use clap::Parser;
 use dem_sim::forces::{Accumulated, Body, ForceInputs, PairLoop, contact_forces_accumulate_with};
 use dem_sim::lammps::{self, MassConvention};
-use dem_sim::{Cell, ContactLaw, DampingModel, Engine, Mat2, Particles, SimState, Vec2};
+use dem_sim::{Cell, ContactLaw, DampingModel, Engine, Mat2, Particles, SimState};
 use rayon::prelude::*;
 
 #[derive(Parser)]
@@ -427,36 +427,16 @@ fn pool(threads: usize) -> Result<rayon::ThreadPool> {
         .with_context(|| format!("starting a pool of {threads} threads"))
 }
 
-/// Tiles a packing `k x k` times: `s' = (s + (a, b)) / k`, `H' = k H`, same radii, masses,
-/// velocities and spins.
+/// Tiles a packing `k x k` times ([`dem_sim::tiling::tile`]: `s' = (s + (a, b)) / k`,
+/// `H' = k H`, same radii, masses, velocities and spins), within the 32-bit disk indices of
+/// the pair list.
 fn replicate(particles: &Particles, cell: &Cell, k: usize) -> Result<(Particles, Cell)> {
-    ensure!(k >= 1, "--replicate must be at least 1, got {k}");
-    if k == 1 {
-        return Ok((particles.clone(), cell.clone()));
-    }
     let n = particles.len();
-    let total = n
-        .checked_mul(k * k)
+    // the pair list indexes disks with 32-bit integers
+    n.checked_mul(k * k)
         .filter(|t| *t <= u32::MAX as usize)
         .with_context(|| format!("{n} disks replicated {k} x {k} is too many"))?;
-    let inv = 1.0 / k as f64;
-    let mut s = Vec::with_capacity(total);
-    let (mut radius, mut mass) = (Vec::with_capacity(total), Vec::with_capacity(total));
-    let (mut v, mut omega) = (Vec::with_capacity(total), Vec::with_capacity(total));
-    for b in 0..k {
-        for a in 0..k {
-            let shift = Vec2::new(a as f64, b as f64);
-            s.extend(particles.s.iter().map(|s| (s + shift) * inv));
-            radius.extend_from_slice(&particles.radius);
-            mass.extend_from_slice(&particles.mass);
-            v.extend_from_slice(&particles.v);
-            omega.extend_from_slice(&particles.omega);
-        }
-    }
-    let mut big = Particles::with_masses(s, radius, mass)?;
-    big.v = v;
-    big.omega = omega;
-    Ok((big, Cell::from_matrix(cell.h * k as f64)))
+    dem_sim::tiling::tile(particles, cell, k).context("--replicate")
 }
 
 fn load(args: &Args, path: &Path) -> Result<SimState> {
