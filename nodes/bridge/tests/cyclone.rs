@@ -183,6 +183,26 @@ impl Proc {
         }
     }
 
+    /// After the process exited: every line it wrote, up to the end of both pipes (the reader
+    /// threads then hang up), waiting at most `timeout` in all (a child the process left
+    /// behind may hold the pipes open). A fixed pause instead lost the last lines, which a
+    /// node prints as it ends, on a loaded machine.
+    fn drain_to_end(&mut self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        for (rx, lines) in [
+            (&self.out, &mut self.out_lines),
+            (&self.err, &mut self.err_lines),
+        ] {
+            loop {
+                let left = deadline.saturating_duration_since(Instant::now());
+                match rx.recv_timeout(left) {
+                    Ok(l) => lines.push(l),
+                    Err(_) => break,
+                }
+            }
+        }
+    }
+
     /// Waits for a line of stdout (or stderr) containing `needle`.
     fn wait_line(&mut self, needle: &str, timeout: Duration) -> String {
         let t0 = Instant::now();
@@ -197,8 +217,7 @@ impl Proc {
                 return l.clone();
             }
             if let Ok(Some(status)) = self.child.try_wait() {
-                std::thread::sleep(Duration::from_millis(50));
-                self.drain();
+                self.drain_to_end(Duration::from_secs(10));
                 if let Some(l) = self
                     .out_lines
                     .iter()
@@ -227,8 +246,7 @@ impl Proc {
         let t0 = Instant::now();
         loop {
             if let Some(s) = self.child.try_wait().unwrap() {
-                std::thread::sleep(Duration::from_millis(50));
-                self.drain();
+                self.drain_to_end(Duration::from_secs(10));
                 return s;
             }
             if t0.elapsed() > timeout {

@@ -257,6 +257,61 @@ fn a_fused_run_gives_the_bits_of_single_steps() {
     }
 }
 
+/// A run that blows up leaves the state that single steps leave when they blow up, bit for
+/// bit: the same error at the same step, and every disk's velocity and spin in the disks'
+/// arrays (the fused pass keeps them in the engine's bodies until the run ends). Blown up by
+/// a time step far above the stability limit, once by the overlap check and once, with no
+/// overlap limit and no kinetic checks, by the first non-finite disk or rebuild error.
+#[test]
+fn a_fused_run_that_blows_up_leaves_the_state_of_single_steps() {
+    let l = dem_sim::Mat2::new(-2e-3, 1e-3, 0.0, 2e-3) / deforming_lab().scale.time_unit();
+    for (what, max_overlap, check_every) in [("overlap", 0.1, 100), ("unlimited", f64::INFINITY, 0)]
+    {
+        let unstable = || {
+            let mut sim = deforming_lab().sim;
+            sim.dt *= 5.0;
+            sim
+        };
+        let engine = || {
+            let mut e = dem_sim::Engine::new();
+            e.limits.max_overlap = max_overlap;
+            e.limits.check_every = check_every;
+            e
+        };
+        let mut stepped = unstable();
+        let mut e = engine();
+        let stepped_error = (0..100_000)
+            .find_map(|_| e.step(&mut stepped, &l).err())
+            .expect("single steps blow up");
+        let mut fused = unstable();
+        let mut e = engine();
+        let fused_error = e
+            .run(&mut fused, &l, 100_000)
+            .expect_err("the run blows up");
+        eprintln!("{what}: step {}: {stepped_error}", stepped.step);
+        assert!(stepped.step > 2, "{what}: blew up at step {}", stepped.step);
+        assert_eq!(fused_error.to_string(), stepped_error.to_string(), "{what}");
+        assert_eq!(fused.step, stepped.step, "{what}");
+        for (k, (a, b)) in fused
+            .particles
+            .v
+            .iter()
+            .zip(&stepped.particles.v)
+            .enumerate()
+        {
+            assert!(
+                a.x.to_bits() == b.x.to_bits() && a.y.to_bits() == b.y.to_bits(),
+                "{what}: disk {k}: v {a:?} after the run, {b:?} after single steps"
+            );
+        }
+        assert_eq!(
+            checkpoint::digest(&fused),
+            checkpoint::digest(&stepped),
+            "{what}"
+        );
+    }
+}
+
 #[test]
 fn a_fused_run_gives_the_bits_of_single_steps_when_no_range_is_a_multiple_of_four() {
     // 263 disks: a range of 256 and one of 7, so that the fused pass's scalar tail after its
