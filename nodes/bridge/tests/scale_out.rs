@@ -769,9 +769,6 @@ fn a_partition_requeues_the_remote_probe_and_the_late_reply_is_discarded() {
         |t| t.contains(&format!("discarded a late reply for job {old_job} ")),
         &[&agent_log],
     );
-    if std::env::var_os("DEM_TEST_SHOW_LOGS").is_some() {
-        eprintln!("{}:\n{}", agent_log.display(), read(&agent_log));
-    }
     eprintln!(
         "{}",
         log.lines()

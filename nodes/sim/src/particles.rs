@@ -29,6 +29,9 @@ pub struct Particles {
 }
 
 impl Particles {
+    /// The most disks a packing may have: the pair list indexes disks with 32-bit integers.
+    pub const MAX_DISKS: usize = u32::MAX as usize;
+
     /// Disks at rest at reduced positions `s` with radii `radius`, of areal density `density`
     /// (`m = density * pi R^2`, `I = m R^2 / 2`).
     pub fn new(s: Vec<Vec2>, radius: Vec<f64>, density: f64) -> SimResult<Self> {
@@ -42,6 +45,12 @@ impl Particles {
     /// Disks at rest with explicit masses.
     pub fn with_masses(s: Vec<Vec2>, radius: Vec<f64>, mass: Vec<f64>) -> SimResult<Self> {
         let n = s.len();
+        if n > Self::MAX_DISKS {
+            return Err(SimError::InvalidPacking(format!(
+                "{n} disks (allowed: at most {}, the pair list's 32-bit disk indices)",
+                Self::MAX_DISKS
+            )));
+        }
         if radius.len() != n || mass.len() != n {
             return Err(SimError::InvalidPacking(format!(
                 "{n} positions but {} radii and {} masses",

@@ -12,6 +12,17 @@ pub fn tile(particles: &Particles, cell: &Cell, k: usize) -> SimResult<(Particle
         return Err(SimError::invalid("replicate", k, "1..=1000"));
     }
     let n = particles.len();
+    if n.saturating_mul(k * k) > Particles::MAX_DISKS {
+        return Err(SimError::invalid(
+            "replicate",
+            k,
+            format!(
+                "at most {} for {n} disks ({} disks in all, the pair list's 32-bit indices)",
+                (Particles::MAX_DISKS / n.max(1)).isqrt(),
+                Particles::MAX_DISKS
+            ),
+        ));
+    }
     let mut out = Particles::default();
     for b in 0..k {
         for a in 0..k {

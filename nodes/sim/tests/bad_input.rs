@@ -223,3 +223,21 @@ fn a_checkpointed_pair_list_that_does_not_fit_the_packing_is_refused() {
     let mut lab = a4_lab();
     Engine::new().step(&mut lab.sim, &Mat2::zeros()).unwrap();
 }
+
+#[test]
+fn a_tiling_beyond_the_32_bit_disk_indices_is_refused() {
+    // 4296 disks x 1000^2 copies is just above u32::MAX disks
+    let n = 4296;
+    let s = (0..n)
+        .map(|k| Vec2::new((k % 66) as f64 / 66.0, (k / 66) as f64 / 66.0))
+        .collect();
+    let p = Particles::new(s, vec![0.001; n], 1.0).unwrap();
+    let cell = Cell::from_matrix(Mat2::identity());
+    let m = message(dem_sim::tiling::tile(&p, &cell, 1000));
+    assert!(
+        m.contains("replicate") && m.contains("at most 999 for 4296 disks"),
+        "{m}"
+    );
+    // the largest allowed count is not refused by the check (only 2 x 2 is built here)
+    assert!(dem_sim::tiling::tile(&p, &cell, 2).is_ok());
+}

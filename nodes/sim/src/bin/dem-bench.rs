@@ -428,14 +428,8 @@ fn pool(threads: usize) -> Result<rayon::ThreadPool> {
 }
 
 /// Tiles a packing `k x k` times ([`dem_sim::tiling::tile`]: `s' = (s + (a, b)) / k`,
-/// `H' = k H`, same radii, masses, velocities and spins), within the 32-bit disk indices of
-/// the pair list.
+/// `H' = k H`, same radii, masses, velocities and spins).
 fn replicate(particles: &Particles, cell: &Cell, k: usize) -> Result<(Particles, Cell)> {
-    let n = particles.len();
-    // the pair list indexes disks with 32-bit integers
-    n.checked_mul(k * k)
-        .filter(|t| *t <= u32::MAX as usize)
-        .with_context(|| format!("{n} disks replicated {k} x {k} is too many"))?;
     dem_sim::tiling::tile(particles, cell, k).context("--replicate")
 }
 

@@ -84,8 +84,8 @@ unsafe fn scatter(acc: &mut [Accumulated], entries: [[usize; 2]; LANES], f: [__m
     }
 }
 
-/// The per-pass constants of the batched pass ([`Kernel::pass_avx2`]), each broadcast to all lanes once per pass
-/// instead of once per batch.
+/// The per-pass constants of the batched pass ([`Kernel::pass_avx2`]), each broadcast to all
+/// lanes once per pass instead of once per batch.
 pub(super) struct Splats {
     a1x: __m256d,
     a1y: __m256d,
