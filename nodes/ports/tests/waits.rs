@@ -1,7 +1,8 @@
 //! `wait_at_most`: a wait whose timeout has run down to (almost) nothing returns at once, where
 //! iceoryx2's own `timed_wait` would block until the next notification (its `SO_RCVTIMEO` takes
-//! whole microseconds, and zero means "no timeout"). A job client that computed its wait as
-//! "check interval minus the time spent" hung this way on a loaded machine.
+//! whole microseconds, and zero means "no timeout"). A job client that computes its wait as
+//! "check interval minus the time spent" could hang this way (the likely cause of a CI
+//! failure of the partition test of `dem-bridge`).
 
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -9,14 +10,15 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use dem_ports::{SHORTEST_WAIT, wait_at_most};
 
-fn listener(tag: &str) -> Result<(iceoryx2::prelude::Node<dem_ports::Svc>, String)> {
-    let node = dem_ports::node(&format!("waits_{tag}_{}", std::process::id()))?;
-    Ok((node, format!("waits_{tag}_{}", std::process::id())))
+/// A node and a run name of their own for the test `tag`.
+fn node_and_run(tag: &str) -> Result<(iceoryx2::prelude::Node<dem_ports::Svc>, String)> {
+    let name = format!("waits_{tag}_{}", std::process::id());
+    Ok((dem_ports::node(&name)?, name))
 }
 
 #[test]
 fn a_wait_shorter_than_a_microsecond_returns_at_once() -> Result<()> {
-    let (node, run) = listener("short")?;
+    let (node, run) = node_and_run("short")?;
     let events = dem_ports::event(&node, &run, "wake")?;
     let notifier = events.notifier_builder().create().context("notifier")?;
     // the waits run on a thread of their own, so that one that blocks fails this test (it is
@@ -61,7 +63,7 @@ fn a_wait_shorter_than_a_microsecond_returns_at_once() -> Result<()> {
 
 #[test]
 fn a_wait_of_a_few_milliseconds_lasts_about_that_long() -> Result<()> {
-    let (node, run) = listener("long")?;
+    let (node, run) = node_and_run("long")?;
     let events = dem_ports::event(&node, &run, "wake")?;
     let l = events.listener_builder().create().context("listener")?;
     let t0 = Instant::now();
@@ -82,7 +84,7 @@ fn a_wait_of_a_few_milliseconds_lasts_about_that_long() -> Result<()> {
 /// guard may be dropped (the test above must still pass).
 #[test]
 fn iceoryx2s_own_wait_with_a_zero_timeout_blocks() -> Result<()> {
-    let (node, run) = listener("raw")?;
+    let (node, run) = node_and_run("raw")?;
     let events = dem_ports::event(&node, &run, "wake")?;
     let (tx, rx) = mpsc::channel();
     let waiter = {
