@@ -39,6 +39,7 @@ use crate::forces::{
 use crate::neighbors::NeighborList;
 use crate::params::ContactLaw;
 use crate::particles::Particles;
+use crate::share_plan::SharePlan;
 use crate::team::Team;
 
 /// Particles per parallel task of the sums over particles (fixed, for thread-count
@@ -163,6 +164,9 @@ pub struct Engine {
     /// (one the CPU lacks falls back to the fastest it has). All give the same bits: the choice
     /// is for tests and timing comparisons.
     pub loops: Option<PairLoop>,
+    /// What each thread of the team reads from the others in a step, to prefetch (rebuilt
+    /// with the pair list).
+    plan: SharePlan,
 }
 
 impl Engine {
@@ -312,6 +316,7 @@ impl Engine {
     /// when threads are available); each disk then adds its entries in block order. The
     /// arithmetic is the same for any number of threads, so results are bit-identical.
     fn contact_forces(&mut self, state: &mut SimState) -> SimResult<f64> {
+        self.refresh_plan(state);
         let SimState {
             particles,
             cell,
@@ -332,7 +337,13 @@ impl Engine {
         self.acc.resize(layout.buffer_len(), Accumulated::default());
         let particles_ref: &Particles = particles;
         let pair_loop = self.loops_in_use();
+        let threads = self.team_threads().max(1);
+        let blocks = layout.blocks();
+        let (plan, bodies) = (&self.plan, &self.bodies);
         let block_forces = |b: usize, (acc, pairs, slots, ut, fnorm, ftan): &mut BlockParts<'_>| {
+            if let Some(t) = first_of_a_share(b, blocks, threads) {
+                plan.prefetch_bodies(t, bodies);
+            }
             acc.fill(Accumulated::default());
             let mut w = contact_forces_add_by_slot(
                 pair_loop,
@@ -368,6 +379,24 @@ impl Engine {
             .fold(WorstOverlap::default(), crate::forces::worse);
         self.check_overlap(state, worst)?;
         Ok(worst.ratio)
+    }
+
+    /// Remakes the team's [`SharePlan`] if the pair list, the disks or the team changed.
+    fn refresh_plan(&mut self, state: &SimState) {
+        let threads = self.team_threads().max(1);
+        let n = state.particles.len();
+        let list = &state.neighbors;
+        let Some(layout) = list.force_blocks() else {
+            return;
+        };
+        if self
+            .plan
+            .fits(list.builds, list.pairs.len(), n, threads, layout.blocks())
+        {
+            return;
+        }
+        let starts = disk_range_starts(n, Some(layout));
+        self.plan = SharePlan::new(list.builds, &list.pairs, n, layout, &starts, threads);
     }
 
     /// The blow-up error of a force pass whose worst overlap is `worst`, if beyond the limit.
@@ -417,19 +446,17 @@ impl Engine {
             dt: 0.0,
         };
         let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
-        let mut parts = fused_parts(s, v, omega, force, torque, &mut self.bodies);
+        let threads = self.team_threads().max(1);
+        let starts = disk_range_starts(s.len(), state.neighbors.force_blocks());
+        let mut parts = fused_parts(&starts, s, v, omega, force, torque, &mut self.bodies);
+        let ranges = parts.len();
+        let (plan, sums) = (&self.plan, &self.acc);
         let range = |chunk: usize, (s, v, omega, force, torque, r): &mut FusedParts<'_>| {
+            if let Some(t) = first_of_a_share(chunk, ranges, threads) {
+                plan.prefetch_entries(t, sums);
+            }
             let mut unused = (0.0, None);
-            pass.disks::<true, false>(
-                chunk * KICK_CHUNK,
-                s,
-                v,
-                omega,
-                force,
-                torque,
-                r,
-                &mut unused,
-            );
+            pass.disks::<true, false>(starts[chunk], s, v, omega, force, torque, r, &mut unused);
         };
         for_each_part(&self.team, &mut parts, range);
     }
@@ -567,10 +594,19 @@ impl Engine {
         };
         let shared = DriftInputs::new(&state.neighbors, l, cell, state.dt);
         let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
-        let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
+        let starts = disk_range_starts(s.len(), state.neighbors.force_blocks());
+        let mut parts = with_drift_notes(fused_parts(
+            &starts,
+            s,
+            v,
+            omega,
+            force,
+            torque,
+            &mut self.bodies,
+        ));
         let range = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
-            pass.disks::<false, true>(chunk * KICK_CHUNK, s, v, omega, force, torque, r, out);
+            pass.disks::<false, true>(starts[chunk], s, v, omega, force, torque, r, out);
         };
         for_each_part(&self.team, &mut parts, range);
         parts
@@ -607,10 +643,25 @@ impl Engine {
         };
         let shared = DriftInputs::new(&state.neighbors, l, cell, state.dt);
         let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
-        let mut parts = with_drift_notes(fused_parts(s, v, omega, force, torque, &mut self.bodies));
+        let threads = self.team_threads().max(1);
+        let starts = disk_range_starts(s.len(), state.neighbors.force_blocks());
+        let mut parts = with_drift_notes(fused_parts(
+            &starts,
+            s,
+            v,
+            omega,
+            force,
+            torque,
+            &mut self.bodies,
+        ));
+        let ranges = parts.len();
+        let (plan, sums) = (&self.plan, &self.acc);
         let fused = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
+            if let Some(t) = first_of_a_share(chunk, ranges, threads) {
+                plan.prefetch_entries(t, sums);
+            }
             *out = (0.0, None);
-            pass.disks::<true, true>(chunk * KICK_CHUNK, s, v, omega, force, torque, r, out);
+            pass.disks::<true, true>(starts[chunk], s, v, omega, force, torque, r, out);
         };
         for_each_part(&self.team, &mut parts, fused);
         parts
@@ -656,6 +707,14 @@ type BlockParts<'a> = (
     &'a mut [f64],
 );
 
+/// The thread whose share of `parts` parts starts at part `k` in a team of `threads`, if any
+/// (none for one thread).
+fn first_of_a_share(k: usize, parts: usize, threads: usize) -> Option<usize> {
+    (1..threads)
+        .chain(std::iter::once(0))
+        .find(|&t| threads > 1 && crate::team::share_start(t, parts, threads) == k)
+}
+
 /// Runs `work(k, &mut parts[k])` for every part, on the engine's team if it has one, else on
 /// the current rayon pool.
 fn for_each_part<P: Send>(
@@ -683,23 +742,68 @@ type FusedParts<'a> = (
     &'a mut [Body],
 );
 
-/// The disks' arrays cut into the per-disk passes' ranges of [`KICK_CHUNK`] disks.
+/// Disks at which the per-disk passes' ranges start, then `disks`: ranges that follow the
+/// force blocks of `layout`, so that a thread's share of the ranges holds the disks whose
+/// pairs its share of the blocks computed (a [`Team`] cuts every pass at the same fraction of
+/// its parts, [`crate::team::share_start`]). Each block's disks, from its first pair's `i`
+/// rounded down to a multiple of 8 (so that two ranges never write one cache line), are cut
+/// into the same number of ranges of at most about [`KICK_CHUNK`] disks. Without a layout:
+/// ranges of [`KICK_CHUNK`] disks. The ranges change no bit: every disk's arithmetic is its
+/// own.
+pub fn disk_range_starts(
+    disks: usize,
+    layout: Option<&crate::force_blocks::ForceBlocks>,
+) -> Vec<usize> {
+    let Some(layout) = layout.filter(|l| l.blocks() > 0) else {
+        return (0..disks.div_ceil(KICK_CHUNK))
+            .map(|c| c * KICK_CHUNK)
+            .chain(std::iter::once(disks))
+            .collect();
+    };
+    let blocks = layout.blocks();
+    let per_block = disks.div_ceil(blocks * KICK_CHUNK).max(1);
+    let mut block_starts: Vec<usize> = layout
+        .first_disks()
+        .iter()
+        .map(|&i| (i as usize / 8 * 8).min(disks))
+        .collect();
+    block_starts[0] = 0;
+    block_starts.push(disks);
+    let mut starts = Vec::with_capacity(blocks * per_block + 1);
+    for w in block_starts.windows(2) {
+        let (a, b) = (w[0], w[1].max(w[0]));
+        for k in 0..per_block {
+            starts.push((a + (b - a) * k / per_block / 8 * 8).max(a));
+        }
+    }
+    starts.push(disks);
+    starts
+}
+
+/// The disks' arrays cut into the per-disk passes' ranges starting at `starts` (from
+/// [`disk_range_starts`]).
 fn fused_parts<'a>(
-    s: &'a mut [Vec2],
-    v: &'a mut [Vec2],
-    omega: &'a mut [f64],
-    force: &'a mut [Vec2],
-    torque: &'a mut [f64],
-    bodies: &'a mut [Body],
+    starts: &[usize],
+    mut s: &'a mut [Vec2],
+    mut v: &'a mut [Vec2],
+    mut omega: &'a mut [f64],
+    mut force: &'a mut [Vec2],
+    mut torque: &'a mut [f64],
+    mut bodies: &'a mut [Body],
 ) -> Vec<FusedParts<'a>> {
-    s.chunks_mut(KICK_CHUNK)
-        .zip(v.chunks_mut(KICK_CHUNK))
-        .zip(omega.chunks_mut(KICK_CHUNK))
-        .zip(force.chunks_mut(KICK_CHUNK))
-        .zip(torque.chunks_mut(KICK_CHUNK))
-        .zip(bodies.chunks_mut(KICK_CHUNK))
-        .map(|(((((s, v), omega), f), t), r)| (s, v, omega, f, t, r))
-        .collect()
+    let mut parts = Vec::with_capacity(starts.len().saturating_sub(1));
+    for w in starts.windows(2) {
+        let k = w[1] - w[0];
+        let (s0, s1) = std::mem::take(&mut s).split_at_mut(k);
+        let (v0, v1) = std::mem::take(&mut v).split_at_mut(k);
+        let (o0, o1) = std::mem::take(&mut omega).split_at_mut(k);
+        let (f0, f1) = std::mem::take(&mut force).split_at_mut(k);
+        let (t0, t1) = std::mem::take(&mut torque).split_at_mut(k);
+        let (b0, b1) = std::mem::take(&mut bodies).split_at_mut(k);
+        parts.push((s0, v0, o0, f0, t0, b0));
+        (s, v, omega, force, torque, bodies) = (s1, v1, o1, f1, t1, b1);
+    }
+    parts
 }
 
 /// A range of disks with its `(largest squared displacement, first non-finite disk)`.

@@ -53,6 +53,8 @@ pub struct ForceBlocks {
     disk_start: Vec<usize>,
     /// Flat-buffer entries of every disk, each disk's in block order.
     entries: Vec<u32>,
+    /// `i` of each block's first pair.
+    first_disks: Vec<u32>,
 }
 
 impl ForceBlocks {
@@ -102,7 +104,9 @@ impl ForceBlocks {
             entries[fill[d as usize]] = e as u32;
             fill[d as usize] += 1;
         }
+        let first_disks = pairs.chunks(block_pairs.max(1)).map(|b| b[0].i).collect();
         ForceBlocks {
+            first_disks,
             block_pairs,
             count,
             pairs: pairs.len(),
@@ -144,6 +148,19 @@ impl ForceBlocks {
             flat = rest;
         }
         out
+    }
+
+    /// Where each block's buffer starts in the flat buffer, then the flat buffer's length
+    /// (blocks + 1 values, ascending).
+    pub fn buffer_starts(&self) -> &[usize] {
+        &self.buffer_start
+    }
+
+    /// The disks of every block's first pair, `i` of pairs `0, B, 2B, ...` (`B` the pairs per
+    /// block): block `b`'s pairs have their first disk `i` in
+    /// `first_disks()[b]..=first_disks()[b + 1]` (the list is sorted by `i`).
+    pub fn first_disks(&self) -> &[u32] {
+        &self.first_disks
     }
 
     /// Per pair: the entries of its disks `[i, j]` in its block's buffer.

@@ -29,6 +29,7 @@ pub mod probe;
 pub mod probe_trace;
 pub mod programme;
 pub mod scene;
+pub mod share_plan;
 #[cfg(target_arch = "x86_64")]
 mod simd;
 pub mod stability;

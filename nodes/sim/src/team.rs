@@ -64,6 +64,13 @@ unsafe impl Sync for Shared {}
 // SAFETY: the raw job pointer is only dereferenced while the leader keeps the closure alive.
 unsafe impl Send for Shared {}
 
+/// The first part of thread `t`'s share of `parts` parts in a team of `threads`: thread `t`
+/// starts with parts `share_start(t) .. share_start(t + 1)` (see the module doc). The same
+/// fraction in every pass, so that a caller can lay its data out to match.
+pub fn share_start(t: usize, parts: usize, threads: usize) -> usize {
+    t * parts / threads.max(1)
+}
+
 /// An atomic counter alone in its cache line.
 #[repr(align(128))]
 struct Padded(AtomicUsize);
@@ -178,7 +185,7 @@ impl Team {
     pub fn for_each_part<P: Send>(&self, parts: &mut [P], work: impl Fn(usize, &mut P) + Sync) {
         let size = self.size();
         let cells: Vec<Mutex<&mut P>> = parts.iter_mut().map(Mutex::new).collect();
-        let share = |t: usize| t * cells.len() / size;
+        let share = |t: usize| share_start(t, cells.len(), size);
         // next unclaimed part of each thread's share, a cache line each
         let next: Vec<Padded> = (0..size)
             .map(|t| Padded(AtomicUsize::new(share(t))))
