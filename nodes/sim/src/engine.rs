@@ -595,15 +595,8 @@ impl Engine {
         let shared = DriftInputs::new(&state.neighbors, l, cell, state.dt);
         let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
         let starts = disk_range_starts(s.len(), state.neighbors.force_blocks());
-        let mut parts = with_drift_notes(fused_parts(
-            &starts,
-            s,
-            v,
-            omega,
-            force,
-            torque,
-            &mut self.bodies,
-        ));
+        let parts = fused_parts(&starts, s, v, omega, force, torque, &mut self.bodies);
+        let mut parts = with_drift_notes(parts);
         let range = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
             pass.disks::<false, true>(starts[chunk], s, v, omega, force, torque, r, out);
@@ -645,15 +638,8 @@ impl Engine {
         let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
         let threads = self.team_threads().max(1);
         let starts = disk_range_starts(s.len(), state.neighbors.force_blocks());
-        let mut parts = with_drift_notes(fused_parts(
-            &starts,
-            s,
-            v,
-            omega,
-            force,
-            torque,
-            &mut self.bodies,
-        ));
+        let parts = fused_parts(&starts, s, v, omega, force, torque, &mut self.bodies);
+        let mut parts = with_drift_notes(parts);
         let ranges = parts.len();
         let (plan, sums) = (&self.plan, &self.acc);
         let fused = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
