@@ -36,6 +36,11 @@
 //! `--calibrate-parallel` instead times a trivially parallel compute loop (a sum of square
 //! roots) on 1 thread and on `--threads` threads (all cores if `--threads 1`) and prints the
 //! speed-up, the ceiling against which the engine's own parallel speed-up can be judged.
+//! `--paired-blocks K --calibrate-in-run` times that loop and a second one (chains of 256-bit
+//! fused multiply-adds) in slices between the engine's blocks, in the same minutes, and
+//! prints the engine's speed-up as a share of each loop's (`share_of_sqrt`, `share_of_fma`).
+
+mod parallel_loops;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -45,7 +50,6 @@ use clap::Parser;
 use dem_sim::forces::{Accumulated, Body, ForceInputs, PairLoop, contact_forces_accumulate_with};
 use dem_sim::lammps::{self, MassConvention};
 use dem_sim::{Cell, ContactLaw, DampingModel, Engine, Mat2, Particles, SimState};
-use rayon::prelude::*;
 
 #[derive(Parser)]
 #[command(about = "Time Engine::step on a LAMMPS packing (JSON summary on stdout)")]
@@ -141,6 +145,12 @@ struct Args {
     /// shared, no synchronisation).
     #[arg(long, default_value_t = 0)]
     independent_blocks: u64,
+    /// With --paired-blocks (against 1 thread): after every pair of blocks, also time a slice
+    /// of each trivially parallel loop (a sum of square roots, chains of fused multiply-adds)
+    /// on 1 and on --threads threads, each slice about as long as a 1-thread block; prints
+    /// the loops' speed-ups over the same minutes, and the engine's as a share of each.
+    #[arg(long, requires = "paired_blocks")]
+    calibrate_in_run: bool,
     /// Instead of the engine, time a trivially parallel loop on 1 and on --threads threads.
     #[arg(long)]
     calibrate_parallel: bool,
@@ -221,16 +231,60 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
             Ok(start.elapsed().as_secs_f64())
         })
     };
+    ensure!(
+        !args.calibrate_in_run || reference_threads == 1,
+        "--calibrate-in-run compares --threads threads with 1: not with --against-force-blocks or --against-pair-loop"
+    );
     run(&pool_n, &mut engine_n, &mut many, args.warmup)?;
-    run(&pool_1, &mut engine_1, &mut one, args.warmup)?;
+    let warm_1 = run(&pool_1, &mut engine_1, &mut one, args.warmup)?;
+    let per_step = if args.warmup > 0 {
+        warm_1 / args.warmup as f64
+    } else {
+        1e-4
+    };
+    let mut in_run = if args.calibrate_in_run {
+        Some(
+            parallel_loops::InRun::new(args.threads, per_step * args.paired_blocks as f64)
+                .context("sizing the slices of --calibrate-in-run")?,
+        )
+    } else {
+        None
+    };
     let (mut t_n, mut t_1) = (0.0, 0.0);
     let mut done = 0;
     while done < args.steps {
         let k = (args.steps - done).min(args.paired_blocks);
         t_n += run(&pool_n, &mut engine_n, &mut many, k)?;
         t_1 += run(&pool_1, &mut engine_1, &mut one, k)?;
+        if let Some(c) = &mut in_run {
+            c.take_slice()
+                .context("timing a slice of --calibrate-in-run")?;
+        }
         done += k;
     }
+    let loops = in_run.map(|c| c.speedups()).unwrap_or_default();
+    let speedup = t_1 / t_n;
+    for (name, s) in &loops {
+        eprintln!(
+            "trivially parallel {name} loop in the same run: speed-up {s:.3}; the engine's is {:.3} of it",
+            speedup / s
+        );
+    }
+    let loops_json: Vec<String> = loops
+        .iter()
+        .map(|(name, s)| {
+            format!(
+                "\"{name}_speedup\":{},\"share_of_{name}\":{}",
+                num(*s),
+                num(speedup / s)
+            )
+        })
+        .collect();
+    let loops_json = if loops_json.is_empty() {
+        String::new()
+    } else {
+        format!(",{}", loops_json.join(","))
+    };
     let (digest_n, digest_1) = (
         dem_sim::checkpoint::digest(&many),
         dem_sim::checkpoint::digest(&one),
@@ -262,7 +316,7 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
         t_1 / t_n
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{blocks_n},\"reference_threads\":{reference_threads},\"reference_force_blocks\":{blocks_1},\"pair_loop\":\"{loops_n}\",\"reference_pair_loop\":\"{loops_1}\",\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{},\"digest\":\"{digest_n}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{blocks_n},\"reference_threads\":{reference_threads},\"reference_force_blocks\":{blocks_1},\"pair_loop\":\"{loops_n}\",\"reference_pair_loop\":\"{loops_1}\",\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{}{loops_json},\"digest\":\"{digest_n}\"}}",
         args.steps,
         args.threads,
         args.parallel,
@@ -272,7 +326,7 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
         args.run_steps.max(1),
         num(work / t_n),
         num(work / t_1),
-        num(t_1 / t_n)
+        num(speedup)
     );
     Ok(())
 }
@@ -631,22 +685,18 @@ fn forces_only(state: &mut SimState, evaluations: u64, which: PairLoop) -> f64 {
 }
 
 /// Seconds for one parallel sum of `sqrt(i)` over `0..elements` (best of 3) and the sum.
-fn sqrt_sum(threads: usize, elements: u64) -> Result<(f64, f64)> {
-    let pool = pool(threads)?;
-    let mut best = f64::INFINITY;
-    let mut sum = 0.0;
+/// Best of 3 timings of `units` of `kernel` on `threads` threads, and its result.
+fn best_of_three(kernel: parallel_loops::Kernel, threads: usize, units: u64) -> Result<(f64, f64)> {
+    let mut best = (f64::INFINITY, 0.0);
     for _ in 0..3 {
-        let start = Instant::now();
-        sum = pool.install(|| {
-            (0..elements as usize)
-                .into_par_iter()
-                .with_min_len(1 << 16)
-                .map(|i| (i as f64).sqrt())
-                .sum::<f64>()
-        });
-        best = best.min(start.elapsed().as_secs_f64());
+        let (t, sum) = kernel
+            .time(threads, units)
+            .with_context(|| format!("timing the {} loop", kernel.name()))?;
+        if t < best.0 {
+            best = (t, sum);
+        }
     }
-    Ok((best, std::hint::black_box(sum)))
+    Ok(best)
 }
 
 fn calibrate(args: &Args) -> Result<()> {
@@ -660,8 +710,8 @@ fn calibrate(args: &Args) -> Result<()> {
     }
     let elements = args.calibrate_elements;
     ensure!(elements > 0, "--calibrate-elements must be positive");
-    let (t1, s1) = sqrt_sum(1, elements)?;
-    let (tn, sn) = sqrt_sum(threads, elements)?;
+    let (t1, s1) = best_of_three(parallel_loops::Kernel::Sqrt, 1, elements)?;
+    let (tn, sn) = best_of_three(parallel_loops::Kernel::Sqrt, threads, elements)?;
     let speedup = t1 / tn;
     eprintln!(
         "trivially parallel sqrt sum over {elements} elements: 1 thread {t1:.4} s, {threads} threads {tn:.4} s, speed-up {speedup:.3} (sums {s1:.6e}, {sn:.6e})"
