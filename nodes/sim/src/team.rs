@@ -9,12 +9,14 @@
 //!
 //! [`Team::for_each_part`] runs a closure on every part of a slice of work items and returns
 //! when all are done. Thread `t` of `T` first works through its own contiguous share of the
-//! parts, the `t`-th of `T` equal shares, so that in every pass of a step the same disks and
-//! pairs stay in the same core's cache; a thread that is done with its share then takes parts
-//! from the others' shares. A thread that the operating system has not scheduled (the machine
-//! may be shared) thus leaves its share to the others instead of holding them up, and the
-//! caller never waits for a member that has not started. Which thread runs a part never
-//! changes what the part computes, so results do not depend on the team size. A member that
+//! parts, the `t`-th of `T` equal shares ([`share_start`]), so that in every pass of a step the
+//! same disks and pairs stay in the same core's cache; a thread that is done with its share
+//! then takes parts from the back of the others' shares, but leaves an owner that has begun
+//! its last part (the owner starts it soon, and runs it on the core that holds its data). A
+//! thread that the operating system has not scheduled (the machine may be shared) thus leaves
+//! its whole share to the others instead of holding them up, and the caller never waits for a
+//! member that has not started. Which thread runs a part never changes what the part
+//! computes, so results do not depend on the team size. A member that
 //! found no work for [`SPIN`] spins, then yields for [`YIELD`], then sleeps until the next job:
 //! an idle team costs no CPU.
 //!
@@ -71,9 +73,96 @@ pub fn share_start(t: usize, parts: usize, threads: usize) -> usize {
     t * parts / threads.max(1)
 }
 
-/// An atomic counter alone in its cache line.
+/// The unclaimed parts `front..back` of one thread's share, alone in a cache line. The owner
+/// claims from the front; another thread takes from the back, and leaves the owner its last
+/// part once the owner has begun: the owner starts it within a part's time, while the thief
+/// would run it on a core whose cache does not hold its data (measured on 2 vCPUs: such a part
+/// took 1.4 times as long). An owner that has not begun (a thread the operating system has not
+/// scheduled yet) gives up its whole share.
 #[repr(align(128))]
-struct Padded(AtomicUsize);
+struct Share {
+    /// `front` in the low 32 bits, `back` in the high ones.
+    range: AtomicU64,
+    /// The share's first part.
+    start: u32,
+}
+
+impl Share {
+    fn new(start: usize, end: usize) -> Self {
+        // part counts are far below 2^32 (a pass has at most thousands of parts)
+        let (start, end) = (start as u32, end as u32);
+        Share {
+            range: AtomicU64::new(Self::pack(start, end)),
+            start,
+        }
+    }
+
+    fn pack(front: u32, back: u32) -> u64 {
+        (u64::from(back) << 32) | u64::from(front)
+    }
+
+    fn unpack(v: u64) -> (u32, u32) {
+        (v as u32, (v >> 32) as u32)
+    }
+
+    /// The owner's next part, if any is left.
+    fn claim_front(&self) -> Option<usize> {
+        let mut v = self.range.load(Ordering::Relaxed);
+        loop {
+            let (front, back) = Self::unpack(v);
+            if front >= back {
+                return None;
+            }
+            match self.range.compare_exchange_weak(
+                v,
+                Self::pack(front + 1, back),
+                Ordering::Relaxed,
+                Ordering::Relaxed,
+            ) {
+                Ok(_) => return Some(front as usize),
+                Err(now) => v = now,
+            }
+        }
+    }
+
+    /// A part from the back for another thread: none if the share is empty, or down to its
+    /// last part while the owner has begun.
+    fn steal_back(&self) -> Option<usize> {
+        let mut v = self.range.load(Ordering::Relaxed);
+        loop {
+            let (front, back) = Self::unpack(v);
+            let keep = u32::from(front != self.start);
+            if back <= front + keep {
+                return None;
+            }
+            match self.range.compare_exchange_weak(
+                v,
+                Self::pack(front, back - 1),
+                Ordering::Relaxed,
+                Ordering::Relaxed,
+            ) {
+                Ok(_) => return Some(back as usize - 1),
+                Err(now) => v = now,
+            }
+        }
+    }
+}
+
+/// The start of the parts of a job, shared by its threads (each part reached by one thread
+/// only, see [`Team::for_each_part`]).
+struct PartsBase<P>(*mut P);
+
+impl<P> PartsBase<P> {
+    /// Part `k` (the caller keeps `k` in bounds and hands each part to one thread).
+    fn at(&self, k: usize) -> *mut P {
+        self.0.wrapping_add(k)
+    }
+}
+
+// SAFETY: the pointer is only turned into `&mut P` for parts claimed exactly once, on the
+// thread that claimed them, while the slice is borrowed by `for_each_part`; `P: Send` lets a
+// part move to another thread.
+unsafe impl<P: Send> Sync for PartsBase<P> {}
 
 /// A fixed team of threads (see the module doc). The thread that calls
 /// [`Team::for_each_part`] leads the job and works on it too.
@@ -184,30 +273,36 @@ impl Team {
     /// call is re-raised here.
     pub fn for_each_part<P: Send>(&self, parts: &mut [P], work: impl Fn(usize, &mut P) + Sync) {
         let size = self.size();
-        let cells: Vec<Mutex<&mut P>> = parts.iter_mut().map(Mutex::new).collect();
-        let share = |t: usize| share_start(t, cells.len(), size);
-        // next unclaimed part of each thread's share, a cache line each
-        let next: Vec<Padded> = (0..size)
-            .map(|t| Padded(AtomicUsize::new(share(t))))
+        let count = parts.len();
+        let shares: Vec<Share> = (0..size)
+            .map(|t| Share::new(share_start(t, count, size), share_start(t + 1, count, size)))
             .collect();
+        let base = PartsBase(parts.as_mut_ptr());
         let claim_and_run = |me: usize| {
-            for t in (me..size).chain(0..me) {
-                let end = share(t + 1);
-                loop {
-                    let k = next[t].0.fetch_add(1, Ordering::Relaxed);
-                    if k >= end {
-                        break;
-                    }
-                    // each part is claimed by exactly one thread: never contended
-                    let mut part = cells[k].lock().unwrap_or_else(|e| e.into_inner());
-                    work(k, &mut part);
+            let run = |k: usize| {
+                // SAFETY: `k < count`, every part is claimed by exactly one thread (`Share`),
+                // and `parts` outlives the job: this function returns only once every thread
+                // has left it.
+                let part = unsafe { &mut *base.at(k) };
+                work(k, part);
+            };
+            while let Some(k) = shares[me].claim_front() {
+                run(k);
+            }
+            for t in (me + 1..size).chain(0..me) {
+                while let Some(k) = shares[t].steal_back() {
+                    run(k);
                 }
             }
         };
         match self.busy.try_lock() {
-            Ok(_guard) if size > 1 && cells.len() > 1 => self.lead(&claim_and_run),
+            Ok(_guard) if size > 1 && count > 1 => self.lead(&claim_and_run),
             // one thread, one part, or the team busy with another caller's job: run it here
-            _ => claim_and_run(0),
+            _ => {
+                for (k, part) in parts.iter_mut().enumerate() {
+                    work(k, part);
+                }
+            }
         }
     }
 
@@ -434,5 +529,62 @@ mod tests {
         for h in handles {
             assert_eq!(h.join().expect("caller"), 500 * 12);
         }
+    }
+
+    #[test]
+    fn a_share_hands_out_its_parts_once_from_either_end() {
+        let share = Share::new(3, 7);
+        assert_eq!(share.claim_front(), Some(3));
+        // the owner has begun: a thief leaves it the last part
+        assert_eq!(share.steal_back(), Some(6));
+        assert_eq!(share.steal_back(), Some(5));
+        assert_eq!(share.steal_back(), None);
+        assert_eq!(share.claim_front(), Some(4));
+        assert_eq!(share.claim_front(), None);
+        assert_eq!(share.steal_back(), None);
+        // an owner that has not begun gives up the whole share, from the back
+        let idle = Share::new(0, 3);
+        let stolen: Vec<_> = std::iter::from_fn(|| idle.steal_back()).collect();
+        assert_eq!(stolen, vec![2, 1, 0]);
+        assert_eq!(idle.claim_front(), None);
+        assert_eq!(Share::new(5, 5).claim_front(), None);
+    }
+
+    /// The member's first part waits until the leader, done with its own share, has taken
+    /// what it may from the member's: the two from the back, not the member's last one.
+    #[test]
+    fn a_thief_leaves_a_busy_owner_its_last_part() {
+        use std::sync::atomic::AtomicBool;
+        let team = Team::new(2).expect("spawning the team");
+        let leader = std::thread::current().id();
+        let started_4 = AtomicBool::new(false);
+        let done: Vec<AtomicBool> = (0..8).map(|_| AtomicBool::new(false)).collect();
+        let wait_for = |what: &dyn Fn() -> bool| {
+            let start = Instant::now();
+            while !what() {
+                assert!(start.elapsed() < Duration::from_secs(20), "waited too long");
+                std::thread::yield_now();
+            }
+        };
+        let mut ran_by: Vec<Option<std::thread::ThreadId>> = vec![None; 8];
+        team.for_each_part(&mut ran_by, |k, who| {
+            *who = Some(std::thread::current().id());
+            match k {
+                // the member has begun its share before the leader is done with its own
+                0 => wait_for(&|| started_4.load(Ordering::SeqCst)),
+                4 => {
+                    started_4.store(true, Ordering::SeqCst);
+                    wait_for(&|| done[6].load(Ordering::SeqCst) && done[7].load(Ordering::SeqCst));
+                }
+                _ => {}
+            }
+            done[k].store(true, Ordering::SeqCst);
+        });
+        let by_leader: Vec<bool> = ran_by.iter().map(|w| *w == Some(leader)).collect();
+        assert_eq!(
+            by_leader,
+            vec![true, true, true, true, false, false, true, true],
+            "parts 0-3 by the leader, 4-5 by the member, 6-7 taken by the leader"
+        );
     }
 }
