@@ -47,8 +47,9 @@ use crate::team::Team;
 pub const PARTICLE_CHUNK: usize = 1024;
 
 /// Particles per parallel task of the time step's per-particle passes (kick, drift, the
-/// combination of the force blocks). Their results are per particle, or exact maxima and
-/// minima, so the chunk size changes no bit; small chunks balance two threads.
+/// combination of the force blocks), at most about: the ranges follow the force blocks
+/// ([`disk_range_starts`]). Their results are per particle, or exact maxima and minima, so
+/// the ranges change no bit; small ranges balance two threads.
 pub const KICK_CHUNK: usize = 256;
 
 /// Everything needed to continue a run bit-identically: particles, contact history, cell,
