@@ -119,7 +119,7 @@ impl Share {
                 Ordering::Relaxed,
                 Ordering::Relaxed,
             ) {
-                Ok(_) => return Some(front as usize),
+                Ok(_) => return Some(back as usize - 1),
                 Err(now) => v = now,
             }
         }
@@ -528,6 +528,32 @@ mod tests {
             .collect();
         for h in handles {
             assert_eq!(h.join().expect("caller"), 500 * 12);
+        }
+    }
+
+    /// Parts of uneven length, so that threads finish their shares at different times and
+    /// take parts from each other's backs: each part still runs exactly once.
+    #[test]
+    fn uneven_parts_taken_from_either_end_run_exactly_once() {
+        for size in 2..=4 {
+            let team = Team::new(size).expect("spawning the team");
+            for round in 0..100u64 {
+                let count = 3 + (round as usize * 7) % 40;
+                let mut runs = vec![0u32; count];
+                team.for_each_part(&mut runs, |k, r| {
+                    // 0-40 us of spinning, varying with the part and the round
+                    let spin = Duration::from_micros((k as u64 * 13 + round * 7) % 41);
+                    let start = Instant::now();
+                    while start.elapsed() < spin {
+                        std::hint::spin_loop();
+                    }
+                    *r += 1;
+                });
+                assert!(
+                    runs.iter().all(|&r| r == 1),
+                    "size {size}, round {round}: {runs:?}"
+                );
+            }
         }
     }
 
