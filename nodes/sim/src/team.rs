@@ -119,7 +119,7 @@ impl Share {
                 Ordering::Relaxed,
                 Ordering::Relaxed,
             ) {
-                Ok(_) => return Some(back as usize - 1),
+                Ok(_) => return Some(front as usize),
                 Err(now) => v = now,
             }
         }
