@@ -694,12 +694,16 @@ type BlockParts<'a> = (
     &'a mut [f64],
 );
 
-/// The thread whose share of `parts` parts starts at part `k` in a team of `threads`, if any
-/// (none for one thread).
+/// The thread whose (non-empty) share of `parts` parts starts at part `k` in a team of
+/// `threads`, if any (none for one thread). Empty shares start where the next one does, so
+/// the last thread starting at `k` is the one that owns it.
 fn first_of_a_share(k: usize, parts: usize, threads: usize) -> Option<usize> {
-    (1..threads)
-        .chain(std::iter::once(0))
-        .find(|&t| threads > 1 && crate::team::share_start(t, parts, threads) == k)
+    if threads < 2 {
+        return None;
+    }
+    (0..threads)
+        .rev()
+        .find(|&t| crate::team::share_start(t, parts, threads) == k)
 }
 
 /// Runs `work(k, &mut parts[k])` for every part, on the engine's team if it has one, else on
