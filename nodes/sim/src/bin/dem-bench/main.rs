@@ -39,6 +39,10 @@
 //! `--paired-blocks K --calibrate-in-run` times that loop and a second one (chains of 256-bit
 //! fused multiply-adds) in slices between the engine's blocks, in the same minutes, and
 //! prints the engine's speed-up as a share of each loop's (`share_of_sqrt`, `share_of_fma`).
+//! `--independent-blocks K --calibrate-in-run` does the same after every round of the
+//! independent engines' blocks, and prints their combined and lock-step speed-ups as shares of
+//! each loop's (`combined_share_of_sqrt`, `lockstep_share_of_sqrt`, ...): how close to the
+//! loops the engine's kernel itself can come on this machine, with nothing shared.
 
 mod parallel_loops;
 
@@ -145,11 +149,12 @@ struct Args {
     /// shared, no synchronisation).
     #[arg(long, default_value_t = 0)]
     independent_blocks: u64,
-    /// With --paired-blocks (against 1 thread): after every pair of blocks, also time a slice
-    /// of each trivially parallel loop (a sum of square roots, chains of fused multiply-adds)
-    /// on 1 and on --threads threads, each slice about as long as a 1-thread block; prints
-    /// the loops' speed-ups over the same minutes, and the engine's as a share of each.
-    #[arg(long, requires = "paired_blocks")]
+    /// With --paired-blocks (against 1 thread) or --independent-blocks: after every pair of
+    /// blocks (every round of blocks), also time a slice of each trivially parallel loop (a sum
+    /// of square roots, chains of fused multiply-adds) on 1 and on --threads threads, each
+    /// slice about as long as a 1-thread block; prints the loops' speed-ups over the same
+    /// minutes, and the engine's (the independent engines') as a share of each.
+    #[arg(long)]
     calibrate_in_run: bool,
     /// Instead of the engine, time a trivially parallel loop on 1 and on --threads threads.
     #[arg(long)]
@@ -361,8 +366,9 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
     let n = state.particles.len();
     let blocks = args.steps.div_ceil(args.independent_blocks);
     let barrier = std::sync::Barrier::new(threads);
-    // per thread: (steps and seconds alone, seconds together, per-block together times)
-    type Times = ((u64, f64), f64, Vec<f64>);
+    // per thread: (steps and seconds alone, seconds together, per-block together times, the
+    // loops' speed-ups of --calibrate-in-run, timed by thread 0)
+    type Times = ((u64, f64), f64, Vec<f64>, Vec<(&'static str, f64)>);
     let results: Vec<Result<Times>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
@@ -372,7 +378,24 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
                     own.install(|| {
                         let mut e = Engine::new();
                         e.loops = Some(pair_loop(args)?);
-                        timed_run(args, &mut e, &mut s, l, args.warmup)?;
+                        let warm = timed_run(args, &mut e, &mut s, l, args.warmup)?;
+                        let per_step = if args.warmup > 0 {
+                            warm / args.warmup as f64
+                        } else {
+                            1e-4
+                        };
+                        // the loops' slices, between the blocks, as long as a block alone
+                        let mut in_run = if args.calibrate_in_run && t == 0 {
+                            Some(
+                                parallel_loops::InRun::new(
+                                    threads,
+                                    per_step * args.independent_blocks as f64,
+                                )
+                                .context("sizing the slices of --calibrate-in-run")?,
+                            )
+                        } else {
+                            None
+                        };
                         let (mut alone, mut together) = ((0, 0.0), 0.0);
                         let mut per_block = Vec::new();
                         for b in 0..blocks {
@@ -389,8 +412,14 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
                             let dt = timed_run(args, &mut e, &mut s, l, k)?;
                             together += dt;
                             per_block.push(dt);
+                            barrier.wait();
+                            if let Some(c) = &mut in_run {
+                                c.take_slice()
+                                    .context("timing a slice of --calibrate-in-run")?;
+                            }
                         }
-                        Ok((alone, together, per_block))
+                        let loops = in_run.map(|c| c.speedups()).unwrap_or_default();
+                        Ok((alone, together, per_block, loops))
                     })
                 })
             })
@@ -414,6 +443,25 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
         .map(|b| results.iter().map(|r| r.2[b]).fold(0.0, f64::max))
         .sum();
     let lockstep = threads as f64 * alone / slowest;
+    let loops: Vec<(&str, f64)> = results.iter().flat_map(|r| r.3.clone()).collect();
+    for (name, s) in &loops {
+        eprintln!(
+            "trivially parallel {name} loop in the same run: speed-up {s:.3}; the engines' combined speed-up is {:.3} of it, their lock-step one {:.3}",
+            combined / s,
+            lockstep / s
+        );
+    }
+    let loops_json: String = loops
+        .iter()
+        .map(|(name, s)| {
+            format!(
+                ",\"{name}_speedup\":{},\"combined_share_of_{name}\":{},\"lockstep_share_of_{name}\":{}",
+                num(*s),
+                num(combined / s),
+                num(lockstep / s)
+            )
+        })
+        .collect();
     let work = n as f64 * args.steps as f64;
     let rates: Vec<f64> = results.iter().map(|r| work / r.1).collect();
     eprintln!(
@@ -428,7 +476,7 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
             .join(", ")
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{threads},\"independent_blocks\":{},\"run_steps\":{},\"alone_particle_steps_per_s\":{},\"together_particle_steps_per_s\":[{}],\"combined_speedup\":{},\"lockstep_speedup\":{}}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{threads},\"independent_blocks\":{},\"run_steps\":{},\"alone_particle_steps_per_s\":{},\"together_particle_steps_per_s\":[{}],\"combined_speedup\":{},\"lockstep_speedup\":{}{loops_json}}}",
         args.steps,
         args.independent_blocks,
         args.run_steps.max(1),
@@ -533,6 +581,10 @@ fn load(args: &Args, path: &Path) -> Result<SimState> {
 fn bench(args: &Args, path: &Path) -> Result<()> {
     ensure!(args.steps > 0, "--steps must be positive");
     ensure!(args.threads > 0, "--threads must be positive");
+    ensure!(
+        !args.calibrate_in_run || args.paired_blocks > 0 || args.independent_blocks > 0,
+        "--calibrate-in-run times its loops between the blocks of --paired-blocks or --independent-blocks: give one of them"
+    );
     let mut state = load(args, path)?;
     if let Some(b) = args.force_blocks {
         state
