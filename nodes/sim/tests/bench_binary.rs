@@ -1,6 +1,6 @@
 //! The `dem-bench` binary on a small packing written here: the independent engines' mode with
-//! the compute loops timed in the same run, and the refusal of `--calibrate-in-run` without
-//! blocks to time them between.
+//! the compute loops timed in the same run, the tiled copy timed against the packing itself,
+//! and the refusals of flags that lack what they need.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -24,6 +24,52 @@ fn write_lattice(dir: &Path) -> PathBuf {
     path
 }
 
+/// The lattice file in a temporary directory of its own, removed when dropped.
+struct Lattice {
+    dir: PathBuf,
+    data: String,
+}
+
+impl Lattice {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("dem-bench-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a temporary directory");
+        let data = write_lattice(&dir)
+            .to_str()
+            .expect("a UTF-8 path")
+            .to_string();
+        Lattice { dir, data }
+    }
+}
+
+impl Drop for Lattice {
+    fn drop(&mut self) {
+        std::fs::remove_dir_all(&self.dir).ok();
+    }
+}
+
+/// Runs dem-bench on `lattice` with `args`, expecting success.
+fn bench_ok(lattice: &Lattice, args: &[&str]) -> serde_json::Value {
+    let mut all = vec!["--data", lattice.data.as_str()];
+    all.extend_from_slice(args);
+    let out = bench(&all);
+    assert!(
+        out.status.success(),
+        "dem-bench failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    last_json(&out)
+}
+
+/// Runs dem-bench on `lattice` with `args`, expecting a refusal; returns its stderr.
+fn bench_refused(lattice: &Lattice, args: &[&str]) -> String {
+    let mut all = vec!["--data", lattice.data.as_str()];
+    all.extend_from_slice(args);
+    let out = bench(&all);
+    assert!(!out.status.success(), "dem-bench accepted {args:?}");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 fn bench(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_dem-bench"))
         .args(args)
@@ -45,31 +91,23 @@ fn number(v: &serde_json::Value, key: &str) -> f64 {
 
 #[test]
 fn independent_engines_report_their_share_of_the_loops_of_the_same_run() {
-    let dir = std::env::temp_dir().join(format!("dem-bench-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("a temporary directory");
-    let data = write_lattice(&dir);
-    let data = data.to_str().expect("a UTF-8 path");
-    let out = bench(&[
-        "--data",
-        data,
-        "--threads",
-        "2",
-        "--steps",
-        "60",
-        "--warmup",
-        "10",
-        "--run-steps",
-        "5",
-        "--independent-blocks",
-        "10",
-        "--calibrate-in-run",
-    ]);
-    assert!(
-        out.status.success(),
-        "dem-bench failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let lattice = Lattice::new("independent");
+    let v = bench_ok(
+        &lattice,
+        &[
+            "--threads",
+            "2",
+            "--steps",
+            "60",
+            "--warmup",
+            "10",
+            "--run-steps",
+            "5",
+            "--independent-blocks",
+            "10",
+            "--calibrate-in-run",
+        ],
     );
-    let v = last_json(&out);
     let (combined, lockstep) = (
         number(&v, "combined_speedup"),
         number(&v, "lockstep_speedup"),
@@ -79,34 +117,20 @@ fn independent_engines_report_their_share_of_the_loops_of_the_same_run() {
     for name in ["sqrt", "fma"] {
         let loop_speedup = number(&v, &format!("{name}_speedup"));
         assert!(loop_speedup.is_finite() && loop_speedup > 0.0, "{v}");
-        let share = number(&v, &format!("combined_share_of_{name}"));
-        assert!(
-            (share - combined / loop_speedup).abs() < 1e-9 * share,
-            "{v}"
-        );
-        let share = number(&v, &format!("lockstep_share_of_{name}"));
-        assert!(
-            (share - lockstep / loop_speedup).abs() < 1e-9 * share,
-            "{v}"
-        );
+        for (figure, value) in [("combined", combined), ("lockstep", lockstep)] {
+            let share = number(&v, &format!("{figure}_share_of_{name}"));
+            assert!(
+                (share - value / loop_speedup).abs() < 1e-9 * share,
+                "{figure}: {v}"
+            );
+        }
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn calibrate_in_run_without_blocks_names_the_flags_it_needs() {
-    let dir = std::env::temp_dir().join(format!("dem-bench-refusal-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("a temporary directory");
-    let data = write_lattice(&dir);
-    let out = bench(&[
-        "--data",
-        data.to_str().expect("a UTF-8 path"),
-        "--steps",
-        "10",
-        "--calibrate-in-run",
-    ]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let lattice = Lattice::new("refusal");
+    let err = bench_refused(&lattice, &["--steps", "10", "--calibrate-in-run"]);
     for flag in [
         "--calibrate-in-run",
         "--paired-blocks",
@@ -114,5 +138,50 @@ fn calibrate_in_run_without_blocks_names_the_flags_it_needs() {
     ] {
         assert!(err.contains(flag), "{err}");
     }
-    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_tiled_copy_is_timed_against_the_packing_over_the_same_particle_steps() {
+    let lattice = Lattice::new("tiled");
+    let v = bench_ok(
+        &lattice,
+        &[
+            "--steps",
+            "40",
+            "--warmup",
+            "5",
+            "--run-steps",
+            "5",
+            "--paired-blocks",
+            "10",
+            "--against-replicate",
+            "3",
+        ],
+    );
+    assert_eq!(v["particles"], 100, "{v}");
+    assert_eq!(v["tiled_particles"], 900, "{v}");
+    let (small, tiled) = (
+        number(&v, "ns_per_particle_step"),
+        number(&v, "tiled_ns_per_particle_step"),
+    );
+    assert!(small > 0.0 && tiled > 0.0, "{v}");
+    let ratio = number(&v, "cost_ratio");
+    assert!((ratio - tiled / small).abs() < 1e-9 * ratio, "{v}");
+    assert!(number(&v, "median_round_ratio") > 0.0, "{v}");
+
+    let err = bench_refused(
+        &lattice,
+        &[
+            "--steps",
+            "10",
+            "--paired-blocks",
+            "5",
+            "--against-replicate",
+            "1",
+        ],
+    );
+    assert!(
+        err.contains("--against-replicate") && err.contains("between 2 and 16"),
+        "{err}"
+    );
 }

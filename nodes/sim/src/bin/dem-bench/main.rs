@@ -28,6 +28,14 @@
 //! with B force blocks instead of `--force-blocks` (an A/B of the block count; the bits
 //! differ).
 //!
+//! `--paired-blocks B --against-replicate K` times the packing tiled `K x K` against the
+//! packing itself (both on `--threads` threads), alternating B steps of the tiled copy with
+//! `K^2 B` steps of the other, and prints each one's cost per particle-step and their ratio.
+//! Give blocks of several hundred steps: on the machine of BENCHMARKS.md the tiled copy, which
+//! streams from the L3, ran 1.6-1.7x slower per particle-step with blocks of 5-20 steps and
+//! 1.4-1.5x with 400-1000, as if the memory system took a good part of a second to come back
+//! up to speed after each stretch of the small packing's work.
+//!
 //! `--independent-blocks K` runs `--threads` independent 1-thread engines at once in one
 //! process (each its own thread and copy of the state) against one of them alone, in
 //! alternating blocks of K steps: the speed-up they reach shares nothing and never waits, the
@@ -143,6 +151,13 @@ struct Args {
     /// against 1 thread.
     #[arg(long, requires = "paired_blocks", value_parser = parse_pair_loop)]
     against_pair_loop: Option<PairLoop>,
+    /// With --paired-blocks B: time the packing tiled K x K (on top of --replicate) against the
+    /// packing itself, both on --threads threads, alternating B steps of the tiled copy with
+    /// K^2 B steps of the other (the same particle-steps, so that both meet the same phases of
+    /// a shared machine); prints each one's cost per particle-step and their ratio, the
+    /// measure of how the cost grows with the packing.
+    #[arg(long, requires = "paired_blocks")]
+    against_replicate: Option<usize>,
     /// Time --threads independent 1-thread engines running at once, each on its own thread
     /// and copy of the state, against one of them alone, alternating blocks of this many
     /// steps (0: off): the in-process ceiling of a 2-thread engine on this machine (nothing
@@ -346,6 +361,71 @@ fn timed_run(args: &Args, e: &mut Engine, s: &mut SimState, l: &Mat2, steps: u64
         left -= k;
     }
     Ok(start.elapsed().as_secs_f64())
+}
+
+/// `--against-replicate K`: the packing tiled `K x K` against the packing itself, in
+/// alternating blocks of the same particle-steps.
+fn against_replicate(args: &Args, mut small: SimState, l: &Mat2, k: usize) -> Result<()> {
+    ensure!(
+        (2..=16).contains(&k),
+        "--against-replicate must be between 2 and 16 (tiles per side), got {k}"
+    );
+    ensure!(
+        args.paired_blocks > 0 && !args.forces_only,
+        "--against-replicate times whole steps in blocks of --paired-blocks: give --paired-blocks, not --forces-only"
+    );
+    let (particles, cell) = replicate(&small.particles, &small.cell, k)?;
+    let mut big = SimState::new(particles, cell, small.law, small.dt, args.skin)
+        .context("building the tiled state")?;
+    big.neighbors
+        .set_force_blocks_count(small.neighbors.force_blocks_count())
+        .context("the tiled state's force blocks")?;
+    let (n, tiles) = (small.particles.len(), (k * k) as u64);
+    let pool = pool(args.threads)?;
+    let (mut engine_small, mut engine_big) = (Engine::new(), Engine::new());
+    give_team(args, &mut engine_small)?;
+    give_team(args, &mut engine_big)?;
+    let run = |e: &mut Engine, s: &mut SimState, steps: u64| {
+        pool.install(|| timed_run(args, e, s, l, steps))
+    };
+    run(&mut engine_small, &mut small, args.warmup * tiles)?;
+    run(&mut engine_big, &mut big, args.warmup)?;
+    let (mut t_small, mut t_big, mut done) = (0.0, 0.0, 0);
+    let mut per_round = Vec::new();
+    while done < args.steps {
+        let b = (args.steps - done).min(args.paired_blocks);
+        let tb = run(&mut engine_big, &mut big, b)?;
+        let ts = run(&mut engine_small, &mut small, b * tiles)?;
+        (t_big, t_small) = (t_big + tb, t_small + ts);
+        per_round.push(tb / ts);
+        done += b;
+    }
+    per_round.sort_by(f64::total_cmp);
+    let median = per_round[per_round.len() / 2];
+    // both did N K^2 x --steps particle-steps
+    let work = (n as u64 * tiles * args.steps) as f64;
+    let (ns_small, ns_big) = (1e9 * t_small / work, 1e9 * t_big / work);
+    eprintln!(
+        "{n} disks against {} (tiled {k} x {k}), {} threads, blocks of {} steps of the tiled copy: {ns_small:.2} and {ns_big:.2} ns per particle-step, ratio {:.3} (median of {} rounds {median:.3})",
+        n as u64 * tiles,
+        args.threads,
+        args.paired_blocks,
+        ns_big / ns_small,
+        per_round.len()
+    );
+    println!(
+        "{{\"particles\":{n},\"tiled_particles\":{},\"tiles_per_side\":{k},\"threads\":{},\"steps_of_the_tiled\":{},\"paired_blocks\":{},\"run_steps\":{},\"ns_per_particle_step\":{},\"tiled_ns_per_particle_step\":{},\"cost_ratio\":{},\"median_round_ratio\":{}}}",
+        n as u64 * tiles,
+        args.threads,
+        args.steps,
+        args.paired_blocks,
+        args.run_steps.max(1),
+        num(ns_small),
+        num(ns_big),
+        num(ns_big / ns_small),
+        num(median)
+    );
+    Ok(())
 }
 
 /// `--independent-blocks`: --threads independent 1-thread engines at once against one alone.
@@ -599,6 +679,9 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
     } else {
         Mat2::zeros()
     };
+    if let Some(k) = args.against_replicate {
+        return against_replicate(args, state, &l, k);
+    }
     if args.paired_blocks > 0 {
         return paired(args, state, &l);
     }
