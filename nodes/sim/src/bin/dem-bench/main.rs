@@ -374,6 +374,12 @@ fn against_replicate(args: &Args, mut small: SimState, l: &Mat2, k: usize) -> Re
         args.paired_blocks > 0 && !args.forces_only,
         "--against-replicate times whole steps in blocks of --paired-blocks: give --paired-blocks, not --forces-only"
     );
+    if args.paired_blocks < 200 {
+        eprintln!(
+            "note: blocks of {} steps of the tiled copy; on a machine like that of BENCHMARKS.md blocks under a few hundred steps make the tiled copy look slower than it runs on its own",
+            args.paired_blocks
+        );
+    }
     let (particles, cell) = replicate(&small.particles, &small.cell, k)?;
     let mut big = SimState::new(particles, cell, small.law, small.dt, args.skin)
         .context("building the tiled state")?;
