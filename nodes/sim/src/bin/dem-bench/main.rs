@@ -156,7 +156,7 @@ struct Args {
     /// K^2 B steps of the other (the same particle-steps, so that both meet the same phases of
     /// a shared machine); prints each one's cost per particle-step and their ratio, the
     /// measure of how the cost grows with the packing.
-    #[arg(long, requires = "paired_blocks")]
+    #[arg(long, requires = "paired_blocks", value_name = "K")]
     against_replicate: Option<usize>,
     /// Time --threads independent 1-thread engines running at once, each on its own thread
     /// and copy of the state, against one of them alone, alternating blocks of this many
@@ -412,7 +412,7 @@ fn against_replicate(args: &Args, mut small: SimState, l: &Mat2, k: usize) -> Re
     let work = (n as u64 * tiles * args.steps) as f64;
     let (ns_small, ns_big) = (1e9 * t_small / work, 1e9 * t_big / work);
     eprintln!(
-        "{n} disks against {} (tiled {k} x {k}), {} threads, blocks of {} steps of the tiled copy: {ns_small:.2} and {ns_big:.2} ns per particle-step, ratio {:.3} (median of {} rounds {median:.3})",
+        "{n} disks against {} (tiled {k} x {k}), {} thread(s), blocks of {} steps of the tiled copy: {ns_small:.2} and {ns_big:.2} ns per particle-step, ratio {:.3} (median of {} rounds {median:.3})",
         n as u64 * tiles,
         args.threads,
         args.paired_blocks,
