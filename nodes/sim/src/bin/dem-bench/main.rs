@@ -484,6 +484,7 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
                         };
                         let (mut alone, mut together) = ((0, 0.0), 0.0);
                         let mut per_block = Vec::new();
+                        let mut slice_error = None;
                         for b in 0..blocks {
                             let k = (args.steps - b * args.independent_blocks)
                                 .min(args.independent_blocks);
@@ -499,10 +500,15 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
                             together += dt;
                             per_block.push(dt);
                             barrier.wait();
-                            if let Some(c) = &mut in_run {
-                                c.take_slice()
-                                    .context("timing a slice of --calibrate-in-run")?;
+                            // a failed slice ends the loops' timing, not the rounds: the
+                            // other engines wait for this one at the next block's barrier
+                            if let Some(Err(e)) = in_run.as_mut().map(|c| c.take_slice()) {
+                                in_run = None;
+                                slice_error.get_or_insert(e);
                             }
+                        }
+                        if let Some(e) = slice_error {
+                            return Err(e).context("timing a slice of --calibrate-in-run");
                         }
                         let loops = in_run.map(|c| c.speedups()).unwrap_or_default();
                         Ok((alone, together, per_block, loops))
