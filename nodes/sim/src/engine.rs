@@ -168,6 +168,10 @@ pub struct Engine {
     /// What each thread of the team reads from the others in a step, to prefetch (rebuilt
     /// with the pair list).
     plan: SharePlan,
+    /// The per-disk passes' ranges ([`disk_range_starts`]) and what they were made for: (pair
+    /// list build count, pairs, disks, force blocks). Any ranges of the right disk count give
+    /// the same bits; these follow the force blocks for the team's sake.
+    ranges: ((u64, usize, usize, usize), Vec<usize>),
 }
 
 impl Engine {
@@ -396,8 +400,24 @@ impl Engine {
         {
             return;
         }
-        let starts = disk_range_starts(n, Some(layout));
-        self.plan = SharePlan::new(list.builds, &list.pairs, n, layout, &starts, threads);
+        self.refresh_ranges(state);
+        self.plan = SharePlan::new(list.builds, &list.pairs, n, layout, &self.ranges.1, threads);
+    }
+
+    /// Remakes the per-disk passes' ranges if the pair list or the disks changed.
+    fn refresh_ranges(&mut self, state: &SimState) {
+        let list = &state.neighbors;
+        let layout = list.force_blocks();
+        let n = state.particles.len();
+        let key = (
+            list.builds,
+            list.pairs.len(),
+            n,
+            layout.map_or(0, |l| l.blocks()),
+        );
+        if self.ranges.0 != key || self.ranges.1.last() != Some(&n) {
+            self.ranges = (key, disk_range_starts(n, layout));
+        }
     }
 
     /// The blow-up error of a force pass whose worst overlap is `worst`, if beyond the limit.
@@ -422,6 +442,7 @@ impl Engine {
     /// Net force and torque of every disk from the blocks' buffers (added in block order) and
     /// the second half kick (`kick = (dt, M)`; none: the combination alone).
     fn combine_and_kick(&mut self, state: &mut SimState, kick: Option<(f64, Mat2)>) {
+        self.refresh_ranges(state);
         let Particles {
             s,
             radius,
@@ -448,8 +469,8 @@ impl Engine {
         };
         let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
         let threads = self.team_threads().max(1);
-        let starts = disk_range_starts(s.len(), state.neighbors.force_blocks());
-        let mut parts = fused_parts(&starts, s, v, omega, force, torque, &mut self.bodies);
+        let starts = &self.ranges.1;
+        let mut parts = fused_parts(starts, s, v, omega, force, torque, &mut self.bodies);
         let ranges = parts.len();
         let (plan, sums) = (&self.plan, &self.acc);
         let range = |chunk: usize, (s, v, omega, force, torque, r): &mut FusedParts<'_>| {
@@ -576,6 +597,7 @@ impl Engine {
         l: &Mat2,
         cell: CellStep,
     ) -> (f64, Option<usize>) {
+        self.refresh_ranges(state);
         let Particles {
             s,
             radius,
@@ -595,8 +617,8 @@ impl Engine {
         };
         let shared = DriftInputs::new(&state.neighbors, l, cell, state.dt);
         let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
-        let starts = disk_range_starts(s.len(), state.neighbors.force_blocks());
-        let parts = fused_parts(&starts, s, v, omega, force, torque, &mut self.bodies);
+        let starts = &self.ranges.1;
+        let parts = fused_parts(starts, s, v, omega, force, torque, &mut self.bodies);
         let mut parts = with_drift_notes(parts);
         let range = |chunk: usize, ((s, v, omega, force, torque, r), out): &mut NotedPart<'_>| {
             *out = (0.0, None);
@@ -619,6 +641,7 @@ impl Engine {
         kick: (f64, Mat2),
         cell: CellStep,
     ) -> (f64, Option<usize>) {
+        self.refresh_ranges(state);
         let Particles {
             s,
             radius,
@@ -638,8 +661,8 @@ impl Engine {
         let shared = DriftInputs::new(&state.neighbors, l, cell, state.dt);
         let pass = FusedPass::new(&combine, &shared, self.loops_in_use());
         let threads = self.team_threads().max(1);
-        let starts = disk_range_starts(s.len(), state.neighbors.force_blocks());
-        let parts = fused_parts(&starts, s, v, omega, force, torque, &mut self.bodies);
+        let starts = &self.ranges.1;
+        let parts = fused_parts(starts, s, v, omega, force, torque, &mut self.bodies);
         let mut parts = with_drift_notes(parts);
         let ranges = parts.len();
         let (plan, sums) = (&self.plan, &self.acc);
