@@ -172,6 +172,10 @@ pub struct Engine {
     /// list build count, pairs, disks, force blocks). Any ranges of the right disk count give
     /// the same bits; these follow the force blocks for the team's sake.
     ranges: ((u64, usize, usize, usize), Vec<usize>),
+    /// Whether an inner step of [`Engine::run`] left the disks' velocities and spins in the
+    /// bodies alone and their net forces in the block sums alone, the particle arrays not yet
+    /// written ([`Engine::settle`] writes them).
+    deferred: bool,
 }
 
 impl Engine {
@@ -270,7 +274,7 @@ impl Engine {
         if !state.forces_current {
             self.update_positions(state);
 
-            self.contact_forces(state).map_err(|e| match e {
+            self.contact_forces(state, true).map_err(|e| match e {
                 SimError::BlowUp {
                     subject,
                     value,
@@ -320,7 +324,12 @@ impl Engine {
     /// buffer and adds the forces of its pairs into it, in pair order (blocks run in parallel
     /// when threads are available); each disk then adds its entries in block order. The
     /// arithmetic is the same for any number of threads, so results are bit-identical.
-    fn contact_forces(&mut self, state: &mut SimState) -> SimResult<f64> {
+    ///
+    /// With `store_pair_forces`, the pass writes each pair's normal and tangential force into
+    /// the list ([`NeighborList::fnorm`], [`NeighborList::ftan`]); without, it only adds them
+    /// up (the same bits for everything else): the steps inside a run, whose pair forces no
+    /// one reads, save the stores.
+    fn contact_forces(&mut self, state: &mut SimState, store_pair_forces: bool) -> SimResult<f64> {
         self.refresh_plan(state);
         let SimState {
             particles,
@@ -345,7 +354,7 @@ impl Engine {
         let threads = self.team_threads().max(1);
         let blocks = layout.blocks();
         let (plan, bodies) = (&self.plan, &self.bodies);
-        let block_forces = |b: usize, (acc, pairs, slots, ut, fnorm, ftan): &mut BlockParts<'_>| {
+        let block_forces = |b: usize, (acc, pairs, slots, ut, forces): &mut BlockParts<'_>| {
             if let Some(t) = first_of_a_share(b, blocks, threads) {
                 plan.prefetch_bodies(t, bodies);
             }
@@ -357,23 +366,26 @@ impl Engine {
                 pairs,
                 slots,
                 ut,
-                fnorm,
-                ftan,
+                forces.as_mut().map(|(n, t)| (&mut **n, &mut **t)),
                 acc,
             );
             w.pair += b * block;
             w
         };
+        let (mut fnorm, mut ftan) = (fnorm.chunks_mut(block), ftan.chunks_mut(block));
         let blocks = layout
             .split(&mut self.acc)
             .into_iter()
             .zip(pairs.chunks(block))
             .zip(layout.slots().chunks(block))
             .zip(ut.chunks_mut(block))
-            .zip(fnorm.chunks_mut(block))
-            .zip(ftan.chunks_mut(block))
-            .map(|(((((acc, pairs), slots), ut), fnorm), ftan)| {
-                (acc, pairs, slots, ut, fnorm, ftan)
+            .map(|(((acc, pairs), slots), ut)| {
+                let forces = if store_pair_forces {
+                    fnorm.next().zip(ftan.next())
+                } else {
+                    None
+                };
+                (acc, pairs, slots, ut, forces)
             });
         let mut parts: Vec<(BlockParts<'_>, WorstOverlap)> =
             blocks.map(|p| (p, WorstOverlap::default())).collect();
@@ -382,7 +394,12 @@ impl Engine {
             .into_iter()
             .map(|(_, w)| w)
             .fold(WorstOverlap::default(), crate::forces::worse);
-        self.check_overlap(state, worst)?;
+        if let Err(e) = self.check_overlap(state, worst) {
+            // the failing evaluation's net forces, with the configuration they belong to
+            self.settle_velocities(state);
+            self.combine_and_kick(state, None);
+            return Err(e);
+        }
         Ok(worst.ratio)
     }
 
@@ -445,7 +462,6 @@ impl Engine {
         self.refresh_ranges(state);
         let Particles {
             s,
-            radius,
             v,
             omega,
             force,
@@ -454,7 +470,6 @@ impl Engine {
         } = &mut state.particles;
         let combine = CombineInputs {
             recip: &self.reciprocals,
-            radius,
             sums: &self.acc,
             layout: state.neighbors.force_blocks(),
             kick,
@@ -481,10 +496,42 @@ impl Engine {
             pass.disks::<true, false>(starts[chunk], s, v, omega, force, torque, r, &mut unused);
         };
         for_each_part(&self.team, &mut parts, range);
+        // with a kick, velocities, spins and net forces are written; without, the net forces
+        // (the velocities were written back first, see `settle`): the particles hold the
+        // disks' state
+        self.deferred = false;
+    }
+
+    /// Writes back into the particles what an inner step of [`Engine::run`] left in the
+    /// engine alone: the velocities and spins the bodies hold, and the net forces and
+    /// torques of the block sums (the same bits as the passes that write them). Nothing if
+    /// the particles are up to date.
+    fn settle(&mut self, state: &mut SimState) {
+        if self.deferred {
+            self.settle_velocities(state);
+            self.combine_and_kick(state, None);
+        }
+    }
+
+    /// Writes the velocities and spins of the bodies back into the particles if an inner step
+    /// left them there; the net forces then still wait in the block sums
+    /// ([`Engine::combine_and_kick`] without a kick writes them and ends the deferral).
+    fn settle_velocities(&mut self, state: &mut SimState) {
+        if self.deferred {
+            let p = &mut state.particles;
+            for (b, (v, omega)) in self.bodies.iter().zip(p.v.iter_mut().zip(&mut p.omega)) {
+                (*v, *omega) = (b.v, b.omega);
+            }
+        }
     }
 
     /// Advances `state` by one step under the velocity gradient `l` (1/time, compression
     /// negative on the diagonal: `L = -eps_dot`).
+    ///
+    /// After an error the state is as the failing step left it, for inspection: a non-finite
+    /// disk or a failed rebuild leaves the drifted positions and the half-kicked velocities;
+    /// an overlap beyond the limit leaves, in addition, the failing evaluation's pair forces
+    /// and net forces (the velocities not kicked with them).
     pub fn step(&mut self, state: &mut SimState, l: &Mat2) -> SimResult<StepReport> {
         self.ensure_ready(state)?;
         // 1. integration, first half: kick, cell, drift
@@ -494,22 +541,46 @@ impl Engine {
     }
 
     /// Runs `steps` steps at a constant velocity gradient: the same bits as `steps` calls of
-    /// [`Engine::step`], in fewer passes over the disks. Between two steps, the force
-    /// combination and second half kick of one and the first half kick and drift of the next
-    /// are one pass (one synchronisation of the threads instead of two), except before a
-    /// kinetic-energy check, which needs the velocities of a whole step.
+    /// [`Engine::step`], in fewer passes over the disks and fewer bytes moved. Between two
+    /// steps, the force combination and second half kick of one and the first half kick and
+    /// drift of the next are one pass (one synchronisation of the threads instead of two),
+    /// except before a kinetic-energy check, which needs the velocities of a whole step.
+    ///
+    /// Inside the run the disks' velocities and spins live in the engine's bodies and their
+    /// net forces in the block sums: the inner steps do not write them to the particle arrays,
+    /// nor the pairs' normal and tangential forces to the list, since no one can read them
+    /// before the run ends. The last step (and each step before a kinetic-energy check)
+    /// writes everything, so the state after the run is the one `steps` calls of
+    /// [`Engine::step`] leave, bit for bit.
+    ///
+    /// If a step fails, the error is returned with the state as that step left it, the
+    /// velocities, spins and net forces written back first: bit for bit the state
+    /// [`Engine::step`] leaves, but for the pair forces ([`NeighborList::fnorm`],
+    /// [`NeighborList::ftan`]) of a failure in an inner step, which are those of the last step
+    /// that stored them, or zero if the list was rebuilt since.
     pub fn run(&mut self, state: &mut SimState, l: &Mat2, steps: u64) -> SimResult<()> {
         if steps == 0 {
             return Ok(());
         }
         self.ensure_ready(state)?;
+        let result = self.run_steps(state, l, steps);
+        if result.is_err() {
+            self.settle(state);
+        }
+        result
+    }
+
+    /// The steps of [`Engine::run`] on a state whose forces are current.
+    fn run_steps(&mut self, state: &mut SimState, l: &Mat2, steps: u64) -> SimResult<()> {
         let cell = advance_cell(state, l)?;
         let mut drift = self.first_half(state, l, cell);
         for k in 0..steps {
             let last = k + 1 == steps;
             let check_due = self.limits.check_every > 0
                 && (state.step + 1).is_multiple_of(self.limits.check_every);
-            if last || check_due {
+            // a step after which the cell turns singular ends in full, as in `step`, before
+            // the error is reported
+            if last || check_due || next_cell_is_singular(state, l) {
                 self.finish_step(state, l, drift)?;
                 if !last {
                     let cell = advance_cell(state, l)?;
@@ -518,7 +589,7 @@ impl Engine {
                 continue;
             }
             self.neighbour_search(state, drift)?;
-            self.contact_forces(state)?;
+            self.contact_forces(state, false)?;
             state.step += 1;
             state.time += state.dt;
             let kick = (state.dt, second_kick_matrix(l, state.dt));
@@ -547,7 +618,7 @@ impl Engine {
             ..StepReport::default()
         };
         // 3. contact detection and forces, 4. integration, second half
-        report.worst_overlap = self.contact_forces(state)?;
+        report.worst_overlap = self.contact_forces(state, true)?;
         self.combine_and_kick(state, Some((state.dt, second_kick_matrix(l, state.dt))));
         state.step += 1;
         state.time += state.dt;
@@ -580,6 +651,8 @@ impl Engine {
             .neighbors
             .needs_rebuild(&state.cell, max_disp2, self.r_max)
         {
+            // the bodies are remade from the particles, and the sums' layout changes
+            self.settle(state);
             state.neighbors.rebuild(&mut state.particles, &state.cell)?;
             self.update_positions(state);
             self.rebuilds += 1;
@@ -597,10 +670,14 @@ impl Engine {
         l: &Mat2,
         cell: CellStep,
     ) -> (f64, Option<usize>) {
+        // the first half starts from the particles' velocities and net forces
+        debug_assert!(
+            !self.deferred,
+            "a first half while the bodies hold the velocities"
+        );
         self.refresh_ranges(state);
         let Particles {
             s,
-            radius,
             v,
             omega,
             force,
@@ -610,7 +687,6 @@ impl Engine {
         // the first half reads the stored net forces: no sums
         let combine = CombineInputs {
             recip: &self.reciprocals,
-            radius,
             sums: &[],
             layout: None,
             kick: None,
@@ -644,7 +720,6 @@ impl Engine {
         self.refresh_ranges(state);
         let Particles {
             s,
-            radius,
             v,
             omega,
             force,
@@ -653,7 +728,6 @@ impl Engine {
         } = &mut state.particles;
         let combine = CombineInputs {
             recip: &self.reciprocals,
-            radius,
             sums: &self.acc,
             layout: state.neighbors.force_blocks(),
             kick: Some(kick),
@@ -674,6 +748,8 @@ impl Engine {
             pass.disks::<true, true>(starts[chunk], s, v, omega, force, torque, r, out);
         };
         for_each_part(&self.team, &mut parts, fused);
+        // the velocities, spins and net forces are now in the bodies and the block sums alone
+        self.deferred = true;
         parts
             .into_iter()
             .map(|(_, out)| out)
@@ -707,14 +783,13 @@ impl Engine {
 }
 
 /// One block of the force pass: its buffer, pairs, entries of the pairs' disks in the
-/// buffer, tangential displacements, normal and tangential forces.
+/// buffer, tangential displacements, normal and tangential forces (if stored).
 type BlockParts<'a> = (
     &'a mut [Accumulated],
     &'a [crate::neighbors::Pair],
     &'a [[u32; 2]],
     &'a mut [f64],
-    &'a mut [f64],
-    &'a mut [f64],
+    Option<(&'a mut [f64], &'a mut [f64])>,
 );
 
 /// The thread whose (non-empty) share of `parts` parts starts at part `k` in a team of
@@ -879,7 +954,6 @@ impl<'a> FusedPass<'a> {
             &mut r[..n],
         );
         let recip = &self.combine.recip[base..base + n];
-        let radius = &self.combine.radius[base..base + n];
         let s_build = &self.shared.s_build[base..base + n];
         // the vector combination always kicks: the combination alone stays scalar
         #[cfg(target_arch = "x86_64")]
@@ -894,7 +968,6 @@ impl<'a> FusedPass<'a> {
                     base,
                     sums: self.combine.sums,
                     recip,
-                    radius,
                     s_build,
                     s: &mut s[..],
                     v: &mut v[..],
@@ -915,18 +988,34 @@ impl<'a> FusedPass<'a> {
         let done = 0;
         for k in done..n {
             let p = base + k;
-            if COMBINE {
+            if COMBINE && DRIFT {
+                // the fused pass: from the bodies into the bodies (see `Engine::run`)
+                let (mut vk, mut wk) = (r[k].v, r[k].omega);
+                let (mut fk, mut tk) = (Vec2::zeros(), 0.0);
+                let net = self.combine.net(p);
+                let c = self.combine;
+                let radius = r[k].radius;
+                c.combine_and_kick_with(net, radius, recip[k], &mut vk, &mut wk, &mut fk, &mut tk);
+                let d2 = self.shared.kick_and_drift(
+                    recip[k], s_build[k], fk, tk, &mut s[k], &mut vk, &mut wk, &mut r[k],
+                );
+                note_drift(out, p, d2, wk);
+            } else if COMBINE {
+                // the second half kick starts from the mid-step velocity and spin that the
+                // first half left in the body
+                if self.combine.kick.is_some() {
+                    (v[k], omega[k]) = (r[k].v, r[k].omega);
+                }
                 self.combine.combine_and_kick_with(
                     self.combine.net(p),
-                    radius[k],
+                    r[k].radius,
                     recip[k],
                     &mut v[k],
                     &mut omega[k],
                     &mut force[k],
                     &mut torque[k],
                 );
-            }
-            if DRIFT {
+            } else if DRIFT {
                 let d2 = self.shared.kick_and_drift(
                     recip[k],
                     s_build[k],
@@ -962,6 +1051,14 @@ fn advance_cell(state: &mut SimState, l: &Mat2) -> SimResult<CellStep> {
         ))
     })?;
     Ok(CellStep { h1, h_mid_inv })
+}
+
+/// Whether advancing the cell by one step under `l` would leave a singular mid-step matrix
+/// (the error of [`advance_cell`]), without advancing it.
+fn next_cell_is_singular(state: &SimState, l: &Mat2) -> bool {
+    let mut next = state.cell.clone();
+    next.advance(l, state.dt);
+    ((state.cell.h + next.h) * 0.5).try_inverse().is_none()
 }
 
 /// `M = (I + dt/2 L)^-1` of the second half kick (identity if singular).
@@ -1072,7 +1169,6 @@ fn worst_drift(a: (f64, Option<usize>), b: (f64, Option<usize>)) -> (f64, Option
 /// What every disk of the force combination reads besides its own state.
 struct CombineInputs<'a> {
     recip: &'a [[f64; 2]],
-    radius: &'a [f64],
     /// The blocks' force sums ([`Engine::contact_forces`]).
     sums: &'a [Accumulated],
     /// Their layout; `None` only before any force pass (then there are no sums).

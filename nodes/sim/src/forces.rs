@@ -502,12 +502,21 @@ pub fn contact_forces_accumulate_with(
     acc: &mut [Accumulated],
 ) -> WorstOverlap {
     acc.fill(Accumulated::default());
-    add_into(which, inp, particles, pairs, ut, fnorm, ftan, acc, ByDisk)
+    let pair_forces = Some((fnorm, ftan));
+    add_into(which, inp, particles, pairs, ut, pair_forces, acc, ByDisk)
 }
+
+/// The normal and tangential force of each pair, to be written by a pass (`F_N`, `F_T`, one
+/// per pair, as [`crate::neighbors::NeighborList::fnorm`] and `ftan`); a pass given `None`
+/// computes them and adds them up but stores neither.
+pub type PairForces<'a> = Option<(&'a mut [f64], &'a mut [f64])>;
 
 /// [`contact_forces_accumulate_with`] into the buffer of one block of
 /// [`crate::force_blocks::ForceBlocks`]: pair `k` adds to the entries `slots[k]` of `acc`
-/// (`slots` as long as `pairs`), adding onto its entries (the caller zeroes them).
+/// (`slots` as long as `pairs`), adding onto its entries (the caller zeroes them). The pairs'
+/// normal and tangential forces are written to `pair_forces` if given (as long as `pairs`);
+/// with `None` they are not stored, and everything else (the sums, `u_T`, the worst
+/// overlap) has the same bits.
 #[allow(clippy::too_many_arguments)]
 pub fn contact_forces_add_by_slot(
     which: PairLoop,
@@ -516,26 +525,16 @@ pub fn contact_forces_add_by_slot(
     pairs: &[Pair],
     slots: &[[u32; 2]],
     ut: &mut [f64],
-    fnorm: &mut [f64],
-    ftan: &mut [f64],
+    pair_forces: PairForces<'_>,
     acc: &mut [Accumulated],
 ) -> WorstOverlap {
     assert_eq!(slots.len(), pairs.len(), "one pair of entries per pair");
-    add_into(
-        which,
-        inp,
-        particles,
-        pairs,
-        ut,
-        fnorm,
-        ftan,
-        acc,
-        BySlot(slots),
-    )
+    let at = BySlot(slots);
+    add_into(which, inp, particles, pairs, ut, pair_forces, acc, at)
 }
 
 /// The pass of [`contact_forces_accumulate_with`], adding onto `acc` (not zeroed) at the
-/// entries given by `at`.
+/// entries given by `at`, storing the pair forces if `pair_forces` is given.
 #[allow(clippy::too_many_arguments)]
 fn add_into<S: SumEntries>(
     which: PairLoop,
@@ -543,11 +542,16 @@ fn add_into<S: SumEntries>(
     particles: &Particles,
     pairs: &[Pair],
     ut: &mut [f64],
-    fnorm: &mut [f64],
-    ftan: &mut [f64],
+    mut pair_forces: PairForces<'_>,
     acc: &mut [Accumulated],
     at: S,
 ) -> WorstOverlap {
+    if let Some((fnorm, ftan)) = &pair_forces {
+        assert!(
+            fnorm.len() == pairs.len() && ftan.len() == pairs.len(),
+            "one normal and one tangential force per pair"
+        );
+    }
     let frictional = inp.law.mu > 0.0;
     if !frictional {
         clear_history(ut);
@@ -558,8 +562,7 @@ fn add_into<S: SumEntries>(
         let s = batch::PairState {
             pairs,
             ut: frictional.then_some(&mut *ut),
-            fnorm: &mut *fnorm,
-            ftan: &mut *ftan,
+            forces: pair_forces.as_mut().map(|(n, t)| (&mut **n, &mut **t)),
         };
         let done = match (frictional, kernel.damped) {
             (true, true) => batch::dispatch::<true, true, S>(which, &kernel, s, acc, at),
@@ -574,11 +577,20 @@ fn add_into<S: SumEntries>(
     #[cfg(not(target_arch = "x86_64"))]
     let _ = which; // only x86-64 has a batched loop
     if frictional {
-        accumulate(inp, particles, pairs, ut, fnorm, ftan, acc, at)
+        accumulate(inp, particles, pairs, ut, pair_forces, acc, at)
     } else if inp.law.zeta > 0.0 {
-        accumulate_frictionless::<true, S>(inp, particles, pairs, fnorm, ftan, acc, at)
+        accumulate_frictionless::<true, S>(inp, particles, pairs, pair_forces, acc, at)
     } else {
-        accumulate_frictionless::<false, S>(inp, particles, pairs, fnorm, ftan, acc, at)
+        accumulate_frictionless::<false, S>(inp, particles, pairs, pair_forces, acc, at)
+    }
+}
+
+/// Stores pair `k`'s normal and tangential forces, if the pass stores them.
+#[inline(always)]
+fn store_pair_forces(pair_forces: &mut PairForces<'_>, k: usize, out: &PairOutcome) {
+    if let Some((fnorm, ftan)) = pair_forces {
+        fnorm[k] = out.f_n;
+        ftan[k] = out.f_t;
     }
 }
 
@@ -593,22 +605,15 @@ fn accumulate<S: SumEntries>(
     particles: &Particles,
     pairs: &[Pair],
     ut: &mut [f64],
-    fnorm: &mut [f64],
-    ftan: &mut [f64],
+    mut pair_forces: PairForces<'_>,
     acc: &mut [Accumulated],
     at: S,
 ) -> WorstOverlap {
     let kernel = Kernel::new(inp, particles);
     let mut worst = WorstOverlap::default();
-    for (k, ((&p, ut), (fnorm, ftan))) in pairs
-        .iter()
-        .zip(ut.iter_mut())
-        .zip(fnorm.iter_mut().zip(ftan.iter_mut()))
-        .enumerate()
-    {
+    for (k, (&p, ut)) in pairs.iter().zip(ut.iter_mut()).enumerate() {
         let out = kernel.pair(p, ut);
-        *fnorm = out.f_n;
-        *ftan = out.f_t;
+        store_pair_forces(&mut pair_forces, k, &out);
         let [ei, ej] = at.of(k, p);
         let ai = &mut acc[ei];
         ai.force -= out.f;
@@ -634,21 +639,15 @@ fn accumulate_frictionless<const DAMPED: bool, S: SumEntries>(
     inp: &ForceInputs<'_>,
     particles: &Particles,
     pairs: &[Pair],
-    fnorm: &mut [f64],
-    ftan: &mut [f64],
+    mut pair_forces: PairForces<'_>,
     acc: &mut [Accumulated],
     at: S,
 ) -> WorstOverlap {
     let kernel = Kernel::new(inp, particles);
     let mut worst = WorstOverlap::default();
-    for (k, (&p, (fnorm, ftan))) in pairs
-        .iter()
-        .zip(fnorm.iter_mut().zip(ftan.iter_mut()))
-        .enumerate()
-    {
+    for (k, &p) in pairs.iter().enumerate() {
         let out = kernel.pair_frictionless::<DAMPED>(p);
-        *fnorm = out.f_n;
-        *ftan = out.f_t;
+        store_pair_forces(&mut pair_forces, k, &out);
         let [ei, ej] = at.of(k, p);
         acc[ei].force -= out.f;
         acc[ej].force += out.f;

@@ -49,30 +49,34 @@ pub(crate) struct FusedRange<'a> {
     pub sums: &'a [Accumulated],
     /// `[1/m, 1/I]` per disk.
     pub recip: &'a [[f64; 2]],
-    /// Radius per disk.
-    pub radius: &'a [f64],
     /// Reduced position at the last rebuild, per disk.
     pub s_build: &'a [Vec2],
     /// Reduced positions (updated).
     pub s: &'a mut [Vec2],
-    /// Fluctuating velocities (updated).
+    /// Fluctuating velocities: read by the first half alone, written by both halves alone;
+    /// the fused pass neither reads nor writes them (the bodies carry them).
     pub v: &'a mut [Vec2],
-    /// Angular velocities (updated).
+    /// Angular velocities, as `v`.
     pub omega: &'a mut [f64],
-    /// Net contact forces (written).
+    /// Net contact forces: read by the first half alone, written by the combination alone.
     pub force: &'a mut [Vec2],
-    /// Net torques (written).
+    /// Net torques, as `force`.
     pub torque: &'a mut [f64],
-    /// Bodies of the pair loop (position, velocity, spin written).
+    /// Bodies of the pair loop: their velocity and spin are the combination's input (the
+    /// mid-step values the last first half left there); the first half writes position,
+    /// velocity and spin.
     pub bodies: &'a mut [Body],
 }
 
 /// Runs a pass on the full groups of four disks of `r` (all slices as long as `r.s`) with the
 /// vector code of `isa`, if the CPU has its features: with `COMBINE` and `DRIFT` the fused pass
-/// of [`crate::engine::Engine::run`]; with `DRIFT` alone the first half of a step (kick and
-/// drift from the stored `force` and `torque`: `layout`, `sums` and `radius` are not read);
-/// with `COMBINE` alone the force combination and second half kick (`s`, `s_build` and
-/// `bodies` are not touched, `c.l`, `c.h_mid_inv`, `c.h1`, `c.dt` not read). Returns the squared
+/// of [`crate::engine::Engine::run`] (from the bodies' velocities and spins into the bodies,
+/// `v`, `omega`, `force` and `torque` untouched: the inner steps of a run keep the disks'
+/// state in the bodies and the block sums); with `DRIFT` alone the first half of a step (kick
+/// and drift from the stored `force`, `torque`, `v` and `omega`: `layout` and `sums` are not
+/// read); with `COMBINE` alone the force combination and second half kick from the
+/// bodies' velocities and spins into `v`, `omega`, `force` and `torque` (`s`, `s_build` and
+/// the bodies are not written, `c.l`, `c.h_mid_inv`, `c.h1`, `c.dt` not read). Returns the squared
 /// displacements since the last rebuild of those disks, in disk order, through
 /// `each(k, d2, omega)`; returns the number of disks done (0 for [`PairLoop::Scalar`] or a
 /// CPU without the features: the caller's scalar loop does them all) and the largest squared
@@ -116,6 +120,16 @@ fn store_head(b: &mut Body, v: __m256d) {
     unsafe { _mm256_storeu_pd((b as *mut Body).cast::<f64>(), v) }
 }
 
+/// `[v_x, v_y, omega, R]` of a disk's body (one 256-bit load).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn velocity_and_spin(b: &Body) -> __m256d {
+    // SAFETY: `Body` is `repr(C)` of seven doubles, `r` first and `v` next (`Vec2` is two
+    // contiguous doubles), then `omega` and `radius`: doubles 2-5 are readable; unaligned
+    // loads are allowed.
+    unsafe { _mm256_loadu_pd((b as *const Body).cast::<f64>().add(2)) }
+}
+
 /// Lane-wise `|x|` (clears the sign bit).
 #[inline]
 #[target_feature(enable = "avx2")]
@@ -150,7 +164,6 @@ macro_rules! fused_groups {
                 base,
                 sums,
                 recip,
-                radius,
                 s_build,
                 s,
                 v,
@@ -161,16 +174,10 @@ macro_rules! fused_groups {
             } = r;
             let n = s.len();
             assert!(
-                [
-                    recip.len(),
-                    radius.len(),
-                    s_build.len(),
-                    v.len(),
-                    omega.len()
-                ]
-                .into_iter()
-                .chain([force.len(), torque.len(), bodies.len()])
-                .all(|len| len == n),
+                [recip.len(), s_build.len(), v.len(), omega.len()]
+                    .into_iter()
+                    .chain([force.len(), torque.len(), bodies.len()])
+                    .all(|len| len == n),
                 "one entry per disk of the range"
             );
             let (add, sub, mul) = (_mm256_add_pd, _mm256_sub_pd, _mm256_mul_pd);
@@ -198,18 +205,23 @@ macro_rules! fused_groups {
                         (fx[q], fy[q], fts[q]) = (sum.force.x, sum.force.y, sum.ft_sum);
                     }
                     let (fx, fy, fts) = (load(&fx), load(&fy), load(&fts));
+                    // the mid-step velocities and spins the first half left in the bodies,
+                    // with the radii
+                    let b = &bodies[range.clone()];
+                    let [vx, vy, w, radii] =
+                        transpose([0, 1, 2, 3].map(|q| velocity_and_spin(&b[q])));
                     // t = -R * ft_sum
-                    let neg_radius = neg(load(&radius[range.clone()]));
-                    let t = mul(neg_radius, fts);
-                    store_split(&mut force[range.clone()], fx, fy);
-                    store(&mut torque[range.clone()], t);
+                    let t = mul(neg(radii), fts);
+                    if !DRIFT {
+                        store_split(&mut force[range.clone()], fx, fy);
+                        store(&mut torque[range.clone()], t);
+                    }
                     let (inv_m, inv_i) = load_split(&recip[range.clone()]);
                     // second half kick: v <- M (v + F (0.5 dt / m)), omega += 0.5 dt t / I
-                    let (vx, vy) = load_split(&v[range.clone()]);
                     let k = mul(half_kick, inv_m);
                     let (wx, wy) = (add(vx, mul(fx, k)), add(vy, mul(fy, k)));
                     let (vx, vy) = times(&m, wx, wy);
-                    let w = add(load(&omega[range.clone()]), mul(mul(half_kick, t), inv_i));
+                    let w = add(w, mul(mul(half_kick, t), inv_i));
                     if !DRIFT {
                         store_split(&mut v[range.clone()], vx, vy);
                         store(&mut omega[range], w);
@@ -229,8 +241,10 @@ macro_rules! fused_groups {
                 let vkx = add(vx, mul(sub(mul(fx, inv_m), lvx), half_dt));
                 let vky = add(vy, mul(sub(mul(fy, inv_m), lvy), half_dt));
                 let w = add(w, mul(mul(half_dt, t), inv_i));
-                store_split(&mut v[range.clone()], vkx, vky);
-                store(&mut omega[range.clone()], w);
+                if !COMBINE {
+                    store_split(&mut v[range.clone()], vkx, vky);
+                    store(&mut omega[range.clone()], w);
+                }
                 // drift: s += (H_mid^-1 v) dt, then r = H1 s
                 let (sx, sy) = load_split(&s[range.clone()]);
                 let (dsx, dsy) = times(&h, vkx, vky);
@@ -298,7 +312,15 @@ mod tests {
         let (mut s, mut omega) = (s.to_vec(), omega.to_vec());
         let (mut v, mut force, mut torque) =
             (vec![Vec2::zeros(); n], vec![Vec2::zeros(); n], vec![0.0; n]);
-        let mut bodies = vec![Body::default(); n];
+        // the fused pass starts from the bodies' spins, the first half from `omega`
+        let mut bodies: Vec<Body> = omega
+            .iter()
+            .map(|&omega| Body {
+                omega,
+                radius: 0.5,
+                ..Body::default()
+            })
+            .collect();
         let c = FusedConstants {
             kick_dt: 1e-3,
             m: Mat2::identity(),
@@ -312,7 +334,6 @@ mod tests {
             base: 0,
             sums: &[],
             recip: &vec![[1.0, 2.0]; n],
-            radius: &vec![0.5; n],
             s_build: &vec![Vec2::zeros(); n],
             s: &mut s,
             v: &mut v,

@@ -257,11 +257,17 @@ fn a_fused_run_gives_the_bits_of_single_steps() {
     }
 }
 
-/// A run that blows up leaves the state that single steps leave when they blow up, bit for
-/// bit: the same error at the same step, and every disk's velocity and spin in the disks'
-/// arrays (the fused pass keeps them in the engine's bodies until the run ends). Blown up by
-/// a time step far above the stability limit, once by the overlap check and once, with no
-/// overlap limit and no kinetic checks, by the first non-finite disk or rebuild error.
+/// A run that blows up leaves the state that single steps leave when they blow up: the same
+/// error at the same step, and every disk's position, velocity, spin and net force, the cell
+/// and the tangential history bit for bit (the inner steps of a run keep velocities, spins and
+/// net forces in the engine until it ends). The pair forces are, as `Engine::run` documents,
+/// those of the last step that stored them (the run's first evaluation here), or zero if the
+/// list was rebuilt since. Blown up by a time step far above the stability limit, once with no
+/// overlap limit and no kinetic checks, by the first non-finite disk or rebuild error, and once
+/// by the overlap check of an inner step's force pass: then both leave the net forces of the
+/// failing evaluation, checked against the failing pair forces that single steps store, added
+/// up here independently from the positions (and against the previous step's, which the check
+/// must tell apart).
 #[test]
 fn a_fused_run_that_blows_up_leaves_the_state_of_single_steps() {
     let l = dem_sim::Mat2::new(-2e-3, 1e-3, 0.0, 2e-3) / deforming_lab().scale.time_unit();
@@ -280,8 +286,12 @@ fn a_fused_run_that_blows_up_leaves_the_state_of_single_steps() {
         };
         let mut stepped = unstable();
         let mut e = engine();
+        let mut previous = stepped.clone();
         let stepped_error = (0..100_000)
-            .find_map(|_| e.step(&mut stepped, &l).err())
+            .find_map(|_| {
+                previous.clone_from(&stepped);
+                e.step(&mut stepped, &l).err()
+            })
             .expect("single steps blow up");
         let mut fused = unstable();
         let mut e = engine();
@@ -304,12 +314,88 @@ fn a_fused_run_that_blows_up_leaves_the_state_of_single_steps() {
                 "{what}: disk {k}: v {a:?} after the run, {b:?} after single steps"
             );
         }
+        // everything but the pair forces, bit for bit
+        let without_pair_forces = |s: &dem_sim::SimState| {
+            let mut s = s.clone();
+            s.neighbors.fnorm.clear();
+            s.neighbors.ftan.clear();
+            checkpoint::digest(&s)
+        };
         assert_eq!(
-            checkpoint::digest(&fused),
-            checkpoint::digest(&stepped),
+            without_pair_forces(&fused),
+            without_pair_forces(&stepped),
             "{what}"
         );
+        // the pair forces of the run's first evaluation, or zero after a rebuild
+        let mut first = unstable();
+        engine().ensure_ready(&mut first).expect("a sound start");
+        let (fnorm, ftan) = if fused.neighbors.builds == first.neighbors.builds {
+            (first.neighbors.fnorm.clone(), first.neighbors.ftan.clone())
+        } else {
+            let m = fused.neighbors.pairs.len();
+            (vec![0.0; m], vec![0.0; m])
+        };
+        eprintln!(
+            "{what}: {} rebuilds in the run",
+            fused.neighbors.builds - first.neighbors.builds
+        );
+        let bits = |x: &[f64]| x.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&fused.neighbors.fnorm), bits(&fnorm), "{what}");
+        assert_eq!(bits(&fused.neighbors.ftan), bits(&ftan), "{what}");
+        if what == "unlimited" {
+            continue;
+        }
+        // the net forces of the failing evaluation: its pair forces (stored by the single
+        // step) added up per disk, with normals from the positions
+        let (force, torque) = net_forces_of_pair_forces(&stepped);
+        let scale = force.iter().map(|f| f.norm()).fold(0.0, f64::max);
+        let off = |got: &[dem_sim::Vec2]| {
+            got.iter()
+                .zip(&force)
+                .map(|(a, b)| (a - b).norm())
+                .fold(0.0, f64::max)
+                / scale
+        };
+        let torque_off = torque
+            .iter()
+            .zip(&fused.particles.torque)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        eprintln!(
+            "{what}: net forces off the failing evaluation's by {:.1e} after the run, {:.1e} after single steps, {:.1e} for the previous step's (of the largest, {scale:.3e}); torques by {torque_off:.1e}",
+            off(&fused.particles.force),
+            off(&stepped.particles.force),
+            off(&previous.particles.force)
+        );
+        assert!(off(&fused.particles.force) < 1e-9, "{what}");
+        assert!(off(&stepped.particles.force) < 1e-9, "{what}");
+        assert!(torque_off < 1e-9 * scale, "{what}");
+        // the check tells them apart from the previous step's
+        assert!(off(&previous.particles.force) > 1e-6, "{what}");
     }
+}
+
+/// Net force and torque of every disk from the state's pair forces (`F_N n + F_T t` on `j`,
+/// its opposite on `i`, torque `-R F_T` on both), with `n` from the positions `H s`.
+fn net_forces_of_pair_forces(state: &dem_sim::SimState) -> (Vec<dem_sim::Vec2>, Vec<f64>) {
+    let p = &state.particles;
+    let mut force = vec![dem_sim::Vec2::zeros(); p.len()];
+    let mut torque = vec![0.0; p.len()];
+    for (k, pair) in state.neighbors.pairs.iter().enumerate() {
+        let (f_n, f_t) = (state.neighbors.fnorm[k], state.neighbors.ftan[k]);
+        if f_n == 0.0 && f_t == 0.0 {
+            continue;
+        }
+        let (i, j) = (pair.i as usize, pair.j as usize);
+        let l = state.cell.h * (p.s[j] + pair.shift() - p.s[i]);
+        let n = l / l.norm();
+        let f = n * f_n + dem_sim::Vec2::new(-n.y, n.x) * f_t;
+        force[j] += f;
+        force[i] -= f;
+        torque[i] -= p.radius[i] * f_t;
+        torque[j] -= p.radius[j] * f_t;
+    }
+    (force, torque)
 }
 
 #[test]

@@ -3,13 +3,16 @@
 //! (`u_T`, `F_N`, `F_T`), per-disk sums and worst overlaps, on the committed A4 packing with
 //! spins, velocities, a velocity gradient and stretched tangential histories that make contacts
 //! slip, for every contact law the engine specialises (frictional or not, damped or not,
-//! global or per-pair dashpot), with NaN geometry and with tied worst overlaps.
+//! global or per-pair dashpot), with NaN geometry and with tied worst overlaps; and every loop,
+//! run as the inner steps of a run run it (adding into slots, storing no pair forces), gives
+//! the same `u_T`, sums and worst overlap.
 
 mod common;
 
 use common::*;
 use dem_sim::forces::{
     Accumulated, Body, ForceInputs, LANES, PairLoop, WorstOverlap, contact_forces_accumulate_with,
+    contact_forces_add_by_slot,
 };
 use dem_sim::{ContactLaw, DampingModel, Engine, Mat2, SimState};
 use rand::{RngExt, SeedableRng};
@@ -48,6 +51,17 @@ struct Pass {
     worst: WorstOverlap,
 }
 
+/// The force pass's inputs: `bodies` of `state` under `law`.
+fn inputs<'a>(state: &'a SimState, bodies: &'a [Body], law: &'a ContactLaw) -> ForceInputs<'a> {
+    ForceInputs {
+        law,
+        bodies,
+        h: &state.cell.h,
+        l: &state.cell.l,
+        dt: state.dt,
+    }
+}
+
 /// One force pass of `law` with the pair loop `which` over the first `m` of the state's pairs
 /// and `bodies`.
 fn run(which: PairLoop, state: &SimState, bodies: &[Body], law: &ContactLaw, m: usize) -> Pass {
@@ -58,13 +72,7 @@ fn run(which: PairLoop, state: &SimState, bodies: &[Body], law: &ContactLaw, m: 
         n.ftan[..m].to_vec(),
     );
     let mut acc = vec![Accumulated::default(); state.particles.len()];
-    let inp = ForceInputs {
-        law,
-        bodies,
-        h: &state.cell.h,
-        l: &state.cell.l,
-        dt: state.dt,
-    };
+    let inp = inputs(state, bodies, law);
     let worst = contact_forces_accumulate_with(
         which,
         &inp,
@@ -82,6 +90,34 @@ fn run(which: PairLoop, state: &SimState, bodies: &[Body], law: &ContactLaw, m: 
         acc,
         worst,
     }
+}
+
+/// [`run`] as the inner steps of `Engine::run` evaluate the pairs: through the slot pass (each
+/// pair's slots its disks, so that the sums are per disk as in [`run`]), storing no pair
+/// forces. Returns `u_T`, the sums and the worst overlap.
+fn run_unstored(
+    which: PairLoop,
+    state: &SimState,
+    bodies: &[Body],
+    law: &ContactLaw,
+    m: usize,
+) -> (Vec<f64>, Vec<Accumulated>, WorstOverlap) {
+    let n = &state.neighbors;
+    let mut ut = n.ut[..m].to_vec();
+    let slots: Vec<[u32; 2]> = n.pairs[..m].iter().map(|p| [p.i, p.j]).collect();
+    let mut acc = vec![Accumulated::default(); state.particles.len()];
+    let inp = inputs(state, bodies, law);
+    let worst = contact_forces_add_by_slot(
+        which,
+        &inp,
+        &state.particles,
+        &n.pairs[..m],
+        &slots,
+        &mut ut,
+        None,
+        &mut acc,
+    );
+    (ut, acc, worst)
 }
 
 /// Bits of a slice of doubles.
@@ -110,6 +146,24 @@ fn assert_loops_agree(state: &SimState, bodies: &[Body], law: &ContactLaw, what:
 /// [`assert_loops_agree`] over the first `m` pairs.
 fn compare(state: &SimState, bodies: &[Body], law: &ContactLaw, m: usize, what: &str) -> Pass {
     let reference = run(PairLoop::Scalar, state, bodies, law, m);
+    for which in PairLoop::ALL.into_iter().filter(|w| w.is_available()) {
+        let (ut, acc, worst) = run_unstored(which, state, bodies, law, m);
+        assert_eq!(
+            bits(&ut),
+            bits(&reference.ut),
+            "{what}: {which:?} unstored u_T"
+        );
+        assert_eq!(
+            acc_bits(&acc),
+            acc_bits(&reference.acc),
+            "{what}: {which:?} unstored sums"
+        );
+        assert_eq!(
+            (worst.ratio.to_bits(), worst.pair),
+            (reference.worst.ratio.to_bits(), reference.worst.pair),
+            "{what}: {which:?} unstored worst overlap"
+        );
+    }
     for which in [PairLoop::BatchedAvx2, PairLoop::BatchedAvx512Vl] {
         if !which.is_available() {
             eprintln!("{what}: {which:?} not available on this CPU, not compared");

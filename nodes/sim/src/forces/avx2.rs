@@ -168,8 +168,7 @@ macro_rules! batched_pass {
                 let PairState {
                     pairs,
                     mut ut,
-                    fnorm,
-                    ftan,
+                    mut forces,
                 } = s;
                 let mut worst = WorstOverlap::default();
                 // the indices of every pair checked once: the batches then read and write
@@ -188,18 +187,17 @@ macro_rules! batched_pass {
                 let (mut lane_ratio, mut lane_batch) = (_mm256_setzero_pd(), _mm256_setzero_pd());
                 let full = pairs.len() / LANES * LANES;
                 let mut ut_batches = ut.as_deref_mut().map(|u| u[..full].chunks_exact_mut(LANES));
-                for (batch, ((p4, fnorm4), ftan4)) in pairs[..full]
-                    .chunks_exact(LANES)
-                    .zip(fnorm[..full].chunks_exact_mut(LANES))
-                    .zip(ftan[..full].chunks_exact_mut(LANES))
-                    .enumerate()
-                {
+                let mut force_batches = forces.as_mut().map(|(n, t)| {
+                    n[..full]
+                        .chunks_exact_mut(LANES)
+                        .zip(t[..full].chunks_exact_mut(LANES))
+                });
+                for (batch, p4) in pairs[..full].chunks_exact(LANES).enumerate() {
                     let k = batch * LANES;
                     let b = PairState {
                         pairs: p4,
                         ut: ut_batches.as_mut().and_then(Iterator::next),
-                        fnorm: fnorm4,
-                        ftan: ftan4,
+                        forces: force_batches.as_mut().and_then(Iterator::next),
                     };
                     let ratio = {
                         let p: &[Pair; LANES] = match p4.try_into() {
@@ -293,8 +291,10 @@ macro_rules! batched_pass {
                         if let Some(ut) = b.ut {
                             store(ut, keep(u));
                         }
-                        store(b.fnorm, keep(f_n));
-                        store(b.ftan, f_t);
+                        if let Some((fnorm, ftan)) = b.forces {
+                            store(fnorm, keep(f_n));
+                            store(ftan, f_t);
+                        }
                         let entries = at.batch(k, p4);
                         // SAFETY: every pair's entries are below `acc.len()` (asserted above).
                         unsafe {
@@ -324,8 +324,10 @@ macro_rules! batched_pass {
                         Some(u) if FRICTIONAL => self.pair(p, &mut u[k]),
                         _ => self.pair_frictionless::<DAMPED>(p),
                     };
-                    fnorm[k] = out.f_n;
-                    ftan[k] = out.f_t;
+                    if let Some((fnorm, ftan)) = forces.as_mut() {
+                        fnorm[k] = out.f_n;
+                        ftan[k] = out.f_t;
+                    }
                     add_pair::<FRICTIONAL>(acc, at.of(k, p), out.f, out.f_t);
                     if out.ratio > worst.ratio {
                         worst = WorstOverlap {

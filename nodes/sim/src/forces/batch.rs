@@ -19,10 +19,8 @@ pub(super) struct PairState<'s> {
     pub pairs: &'s [Pair],
     /// Tangential displacement of each pair (length); `None` without friction (not touched).
     pub ut: Option<&'s mut [f64]>,
-    /// Normal force of each pair (written).
-    pub fnorm: &'s mut [f64],
-    /// Tangential force of each pair (written).
-    pub ftan: &'s mut [f64],
+    /// Normal and tangential force of each pair (written); `None`: not stored.
+    pub forces: Option<(&'s mut [f64], &'s mut [f64])>,
 }
 
 /// Adds the force `f` on `j` (and `-f` on `i`) of a pair whose sums are the entries `[ei, ej]`
