@@ -187,17 +187,22 @@ macro_rules! batched_pass {
                 let (mut lane_ratio, mut lane_batch) = (_mm256_setzero_pd(), _mm256_setzero_pd());
                 let full = pairs.len() / LANES * LANES;
                 let mut ut_batches = ut.as_deref_mut().map(|u| u[..full].chunks_exact_mut(LANES));
-                let mut force_batches = forces.as_mut().map(|(n, t)| {
-                    n[..full]
-                        .chunks_exact_mut(LANES)
-                        .zip(t[..full].chunks_exact_mut(LANES))
+                // where the batches store their pair forces, if the pass stores them: one
+                // pointer each, indexed by the batch's first pair, so that the loop keeps no
+                // more state than a pass that stores none
+                let force_outputs = forces.as_mut().map(|(n, t)| {
+                    assert!(
+                        n.len() == pairs.len() && t.len() == pairs.len(),
+                        "one normal and one tangential force per pair"
+                    );
+                    (n.as_mut_ptr(), t.as_mut_ptr())
                 });
                 for (batch, p4) in pairs[..full].chunks_exact(LANES).enumerate() {
                     let k = batch * LANES;
                     let b = PairState {
                         pairs: p4,
                         ut: ut_batches.as_mut().and_then(Iterator::next),
-                        forces: force_batches.as_mut().and_then(Iterator::next),
+                        forces: None,
                     };
                     let ratio = {
                         let p: &[Pair; LANES] = match p4.try_into() {
@@ -291,9 +296,14 @@ macro_rules! batched_pass {
                         if let Some(ut) = b.ut {
                             store(ut, keep(u));
                         }
-                        if let Some((fnorm, ftan)) = b.forces {
-                            store(fnorm, keep(f_n));
-                            store(ftan, f_t);
+                        if let Some((fnorm, ftan)) = force_outputs {
+                            // SAFETY: both arrays hold one double per pair (asserted above) and
+                            // this batch's pairs `k..k + LANES` lie within the pairs; unaligned
+                            // stores are allowed.
+                            unsafe {
+                                _mm256_storeu_pd(fnorm.add(k), keep(f_n));
+                                _mm256_storeu_pd(ftan.add(k), f_t);
+                            }
                         }
                         let entries = at.batch(k, p4);
                         // SAFETY: every pair's entries are below `acc.len()` (asserted above).
