@@ -42,6 +42,8 @@ use crate::particles::Particles;
 use crate::share_plan::SharePlan;
 use crate::team::Team;
 
+mod sweep;
+
 /// Particles per parallel task of the sums over particles (fixed, for thread-count
 /// independence: the chunks fix the summation order of e.g. the kinetic stress).
 pub const PARTICLE_CHUNK: usize = 1024;
@@ -330,6 +332,18 @@ impl Engine {
     /// up (the same bits for everything else): the steps inside a run, whose pair forces no
     /// one reads, save the stores.
     fn contact_forces(&mut self, state: &mut SimState, store_pair_forces: bool) -> SimResult<f64> {
+        let worst = self.force_pass(state, store_pair_forces);
+        if let Err(e) = self.check_overlap(state, worst) {
+            // the failing evaluation's net forces, with the configuration they belong to
+            self.settle_velocities(state);
+            self.combine_and_kick(state, None);
+            return Err(e);
+        }
+        Ok(worst.ratio)
+    }
+
+    /// The force pass of [`Engine::contact_forces`], its worst overlap not judged.
+    fn force_pass(&mut self, state: &mut SimState, store_pair_forces: bool) -> WorstOverlap {
         self.refresh_plan(state);
         let SimState {
             particles,
@@ -390,17 +404,10 @@ impl Engine {
         let mut parts: Vec<(BlockParts<'_>, WorstOverlap)> =
             blocks.map(|p| (p, WorstOverlap::default())).collect();
         for_each_part(&self.team, &mut parts, |b, (p, w)| *w = block_forces(b, p));
-        let worst = parts
+        parts
             .into_iter()
             .map(|(_, w)| w)
-            .fold(WorstOverlap::default(), crate::forces::worse);
-        if let Err(e) = self.check_overlap(state, worst) {
-            // the failing evaluation's net forces, with the configuration they belong to
-            self.settle_velocities(state);
-            self.combine_and_kick(state, None);
-            return Err(e);
-        }
-        Ok(worst.ratio)
+            .fold(WorstOverlap::default(), crate::forces::worse)
     }
 
     /// Remakes the team's [`SharePlan`] if the pair list, the disks or the team changed.
@@ -553,11 +560,20 @@ impl Engine {
     /// writes everything, so the state after the run is the one `steps` calls of
     /// [`Engine::step`] leave, bit for bit.
     ///
-    /// If a step fails, the error is returned with the state as that step left it, the
-    /// velocities, spins and net forces written back first: bit for bit the state
-    /// [`Engine::step`] leaves, but for the pair forces ([`NeighborList::fnorm`],
-    /// [`NeighborList::ftan`]) of a failure in an inner step, which are those of the last step
-    /// that stored them, or zero if the list was rebuilt since.
+    /// On one thread (no team, a rayon pool of one) each inner step's force pass and fused
+    /// pass are one sweep over the force blocks, each block's disks integrated as soon as its
+    /// pairs are done ([`Engine::sweep`]): the same bits, fewer bytes through the caches.
+    ///
+    /// If a step fails, the error is returned with the velocities, spins and net forces
+    /// written back first. The error (step, subject, value) is the one [`Engine::step`]
+    /// reports, and the state is the same for any number of threads. A non-finite disk or a
+    /// failed rebuild leaves the state single steps leave, bit for bit. An overlap beyond the
+    /// limit found by an inner step's force pass is reported once that step's pass over the
+    /// disks is done: the state is then one step on (the step counted, the cell advanced, the
+    /// positions drifted with the next step's first half), with the failing evaluation's net
+    /// forces and tangential history, as single steps leave them. The pair forces
+    /// ([`NeighborList::fnorm`], [`NeighborList::ftan`]) of a failure in an inner step are those
+    /// of the last step that stored them, or zero if the list was rebuilt since.
     pub fn run(&mut self, state: &mut SimState, l: &Mat2, steps: u64) -> SimResult<()> {
         if steps == 0 {
             return Ok(());
@@ -578,32 +594,59 @@ impl Engine {
             let last = k + 1 == steps;
             let check_due = self.limits.check_every > 0
                 && (state.step + 1).is_multiple_of(self.limits.check_every);
-            // a step after which the cell turns singular ends in full, as in `step`, before
-            // the error is reported
-            if last || check_due || next_cell_is_singular(state, l) {
+            // the cell the step would leave; a step after which it turns singular ends in
+            // full, as in `step`, before the error is reported
+            let ahead = (!last && !check_due)
+                .then(|| cell_ahead(state, l).ok())
+                .flatten();
+            let Some((next, cell)) = ahead else {
                 self.finish_step(state, l, drift)?;
                 if !last {
                     let cell = advance_cell(state, l)?;
                     drift = self.first_half(state, l, cell);
                 }
                 continue;
-            }
-            self.neighbour_search(state, drift)?;
-            self.contact_forces(state, false)?;
-            state.step += 1;
-            state.time += state.dt;
-            let kick = (state.dt, second_kick_matrix(l, state.dt));
-            let cell = match advance_cell(state, l) {
-                Ok(c) => c,
-                Err(e) => {
-                    // the previous step ends as in `step` before the error is reported
-                    self.combine_and_kick(state, Some(kick));
-                    return Err(e);
-                }
             };
-            drift = self.combine_kick_and_drift(state, l, kick, cell);
+            self.neighbour_search(state, drift)?;
+            drift = self.inner_step(state, l, next, cell)?;
         }
         Ok(())
+    }
+
+    /// An inner step of [`Engine::run`] whose first half is done and whose neighbour search
+    /// passed: the force pass (no pair forces stored) and the fused pass with the next step's
+    /// first half, the cell advanced to `next` (`cell`). On one thread the two passes are one
+    /// sweep over the force blocks ([`Engine::sweep`], the same bits). An overlap beyond the
+    /// limit is reported once the fused pass is done (the error names the step, contact and
+    /// value that [`Engine::step`] names), so that the state it leaves is the same for any
+    /// number of threads.
+    fn inner_step(
+        &mut self,
+        state: &mut SimState,
+        l: &Mat2,
+        next: Cell,
+        cell: CellStep,
+    ) -> SimResult<(f64, Option<usize>)> {
+        let kick = (state.dt, second_kick_matrix(l, state.dt));
+        let on_one_thread = self.team.is_none() && rayon::current_num_threads() == 1;
+        let swept = if on_one_thread {
+            self.sweep(state, l, kick, cell)
+        } else {
+            None
+        };
+        let (worst, drift) = match swept {
+            Some(done) => done,
+            None => {
+                let worst = self.force_pass(state, false);
+                (worst, self.combine_kick_and_drift(state, l, kick, cell))
+            }
+        };
+        let overlap = self.check_overlap(state, worst);
+        state.step += 1;
+        state.time += state.dt;
+        state.cell = next;
+        overlap?;
+        Ok(drift)
     }
 
     /// Stages 2-5 of a step whose first half (`drift`) is done.
@@ -1041,24 +1084,26 @@ struct CellStep {
 
 /// Advances the cell by one step under `l` (stage 1, cell part).
 fn advance_cell(state: &mut SimState, l: &Mat2) -> SimResult<CellStep> {
-    let h0 = state.cell.h;
-    state.cell.advance(l, state.dt);
-    let h1 = state.cell.h;
+    advance_cell_of(&mut state.cell, l, state.dt, state.step)
+}
+
+/// Advances `cell` by `dt` under `l` at step `step` (named in the error).
+fn advance_cell_of(cell: &mut Cell, l: &Mat2, dt: f64, step: u64) -> SimResult<CellStep> {
+    let h0 = cell.h;
+    cell.advance(l, dt);
+    let h1 = cell.h;
     let h_mid_inv = ((h0 + h1) * 0.5).try_inverse().ok_or_else(|| {
-        SimError::InvalidPacking(format!(
-            "cell matrix became singular at step {}",
-            state.step
-        ))
+        SimError::InvalidPacking(format!("cell matrix became singular at step {step}"))
     })?;
     Ok(CellStep { h1, h_mid_inv })
 }
 
-/// Whether advancing the cell by one step under `l` would leave a singular mid-step matrix
-/// (the error of [`advance_cell`]), without advancing it.
-fn next_cell_is_singular(state: &SimState, l: &Mat2) -> bool {
+/// The cell advanced by one step under `l`, and its step, without advancing the state's: the
+/// bits of [`advance_cell`], and its error for a singular mid-step matrix.
+fn cell_ahead(state: &SimState, l: &Mat2) -> SimResult<(Cell, CellStep)> {
     let mut next = state.cell.clone();
-    next.advance(l, state.dt);
-    ((state.cell.h + next.h) * 0.5).try_inverse().is_none()
+    let step = advance_cell_of(&mut next, l, state.dt, state.step)?;
+    Ok((next, step))
 }
 
 /// `M = (I + dt/2 L)^-1` of the second half kick (identity if singular).

@@ -178,6 +178,23 @@ impl NeighborList {
         )
     }
 
+    /// Takes the force pass's layout out of the list, made first for the current pairs over
+    /// `disks` disks as [`NeighborList::force_pass_parts`] makes it: a pass can then read it
+    /// while it writes the list's contact state. [`NeighborList::restore_force_blocks`] gives
+    /// it back (a list without it makes it again when next asked).
+    pub(crate) fn take_force_blocks(&mut self, disks: usize) -> ForceBlocks {
+        self.force_pass_parts(disks);
+        match self.force_blocks.0.take() {
+            Some(layout) => layout,
+            None => ForceBlocks::new(&self.pairs, disks, self.force_blocks_count),
+        }
+    }
+
+    /// Gives back the layout [`NeighborList::take_force_blocks`] took.
+    pub(crate) fn restore_force_blocks(&mut self, layout: ForceBlocks) {
+        self.force_blocks.0 = Some(layout);
+    }
+
     /// The layout [`NeighborList::force_pass_parts`] last used, if any.
     pub fn force_blocks(&self) -> Option<&ForceBlocks> {
         self.force_blocks.0.as_ref()

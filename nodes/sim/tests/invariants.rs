@@ -257,17 +257,23 @@ fn a_fused_run_gives_the_bits_of_single_steps() {
     }
 }
 
-/// A run that blows up leaves the state that single steps leave when they blow up: the same
-/// error at the same step, and every disk's position, velocity, spin and net force, the cell
-/// and the tangential history bit for bit (the inner steps of a run keep velocities, spins and
-/// net forces in the engine until it ends). The pair forces are, as `Engine::run` documents,
-/// those of the last step that stored them (the run's first evaluation here), or zero if the
-/// list was rebuilt since. Blown up by a time step far above the stability limit, once with no
-/// overlap limit and no kinetic checks, by the first non-finite disk or rebuild error, and once
-/// by the overlap check of an inner step's force pass: then both leave the net forces of the
-/// failing evaluation, checked against the failing pair forces that single steps store, added
-/// up here independently from the positions (and against the previous step's, which the check
-/// must tell apart).
+/// A run that blows up leaves the same state on one thread (where its inner steps are one
+/// sweep over the force blocks), on two (two passes) and on a team of two, bit for bit, and
+/// the state single steps leave, as `Engine::run` documents. Blown up by a time step far above
+/// the stability limit:
+///
+/// * with no overlap limit and no kinetic checks, by the first non-finite disk or a rebuild
+///   error, found before a step's force pass: the same step, and every disk's position,
+///   velocity, spin and net force, the cell and the tangential history bit for bit;
+/// * by the overlap check of an inner step's force pass: reported once that step's pass over
+///   the disks is done, so the run's state is one step on (its positions drifted into the
+///   next step); the same error, the same tangential history, and the net forces of the
+///   failing evaluation, checked against the failing pair forces that single steps store,
+///   added up here independently from the positions (and against the previous step's, which
+///   the check must tell apart).
+///
+/// The pair forces of a run's failure are those of the last step that stored them (the run's
+/// first evaluation here), or zero if the list was rebuilt since.
 #[test]
 fn a_fused_run_that_blows_up_leaves_the_state_of_single_steps() {
     let l = dem_sim::Mat2::new(-2e-3, 1e-3, 0.0, 2e-3) / deforming_lab().scale.time_unit();
@@ -293,39 +299,33 @@ fn a_fused_run_that_blows_up_leaves_the_state_of_single_steps() {
                 e.step(&mut stepped, &l).err()
             })
             .expect("single steps blow up");
-        let mut fused = unstable();
-        let mut e = engine();
-        let fused_error = e
-            .run(&mut fused, &l, 100_000)
-            .expect_err("the run blows up");
-        eprintln!("{what}: step {}: {stepped_error}", stepped.step);
-        assert!(stepped.step > 2, "{what}: blew up at step {}", stepped.step);
-        assert_eq!(fused_error.to_string(), stepped_error.to_string(), "{what}");
-        assert_eq!(fused.step, stepped.step, "{what}");
-        for (k, (a, b)) in fused
-            .particles
-            .v
-            .iter()
-            .zip(&stepped.particles.v)
-            .enumerate()
-        {
-            assert!(
-                a.x.to_bits() == b.x.to_bits() && a.y.to_bits() == b.y.to_bits(),
-                "{what}: disk {k}: v {a:?} after the run, {b:?} after single steps"
+        let fused_run = |threads: usize, team: usize| {
+            with_threads(threads, || {
+                let mut fused = unstable();
+                let mut e = engine();
+                e.use_team(team).expect("a team");
+                let error = e
+                    .run(&mut fused, &l, 100_000)
+                    .expect_err("the run blows up");
+                (fused, error.to_string())
+            })
+        };
+        let (fused, fused_error) = fused_run(1, 1);
+        for (threads, team) in [(2, 1), (1, 2)] {
+            let (other, error) = fused_run(threads, team);
+            assert_eq!(
+                error, fused_error,
+                "{what}: {threads} threads, team of {team}"
+            );
+            assert_eq!(
+                checkpoint::digest(&other),
+                checkpoint::digest(&fused),
+                "{what}: {threads} threads, team of {team}"
             );
         }
-        // everything but the pair forces, bit for bit
-        let without_pair_forces = |s: &dem_sim::SimState| {
-            let mut s = s.clone();
-            s.neighbors.fnorm.clear();
-            s.neighbors.ftan.clear();
-            checkpoint::digest(&s)
-        };
-        assert_eq!(
-            without_pair_forces(&fused),
-            without_pair_forces(&stepped),
-            "{what}"
-        );
+        eprintln!("{what}: step {}: {stepped_error}", stepped.step);
+        assert!(stepped.step > 2, "{what}: blew up at step {}", stepped.step);
+        assert_eq!(fused_error, stepped_error.to_string(), "{what}");
         // the pair forces of the run's first evaluation, or zero after a rebuild
         let mut first = unstable();
         engine().ensure_ready(&mut first).expect("a sound start");
@@ -342,9 +342,48 @@ fn a_fused_run_that_blows_up_leaves_the_state_of_single_steps() {
         let bits = |x: &[f64]| x.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&fused.neighbors.fnorm), bits(&fnorm), "{what}");
         assert_eq!(bits(&fused.neighbors.ftan), bits(&ftan), "{what}");
+        let vector_bits = |x: &[dem_sim::Vec2]| {
+            x.iter()
+                .map(|v| [v.x.to_bits(), v.y.to_bits()])
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(
+            vector_bits(&fused.particles.force),
+            vector_bits(&stepped.particles.force),
+            "{what}: net forces"
+        );
+        assert_eq!(
+            bits(&fused.particles.torque),
+            bits(&stepped.particles.torque),
+            "{what}: torques"
+        );
+        assert_eq!(
+            bits(&fused.neighbors.ut),
+            bits(&stepped.neighbors.ut),
+            "{what}"
+        );
         if what == "unlimited" {
+            // everything but the pair forces, bit for bit
+            let without_pair_forces = |s: &dem_sim::SimState| {
+                let mut s = s.clone();
+                s.neighbors.fnorm.clear();
+                s.neighbors.ftan.clear();
+                checkpoint::digest(&s)
+            };
+            assert_eq!(
+                without_pair_forces(&fused),
+                without_pair_forces(&stepped),
+                "{what}"
+            );
             continue;
         }
+        // one step on: the failing step done, the next one's first half too
+        assert_eq!(fused.step, stepped.step + 1, "{what}");
+        assert_ne!(
+            vector_bits(&fused.particles.s),
+            vector_bits(&stepped.particles.s),
+            "{what}: positions drifted on"
+        );
         // the net forces of the failing evaluation: its pair forces (stored by the single
         // step) added up per disk, with normals from the positions
         let (force, torque) = net_forces_of_pair_forces(&stepped);
