@@ -167,6 +167,14 @@ pub struct Engine {
     /// (one the CPU lacks falls back to the fastest it has). All give the same bits: the choice
     /// is for tests and timing comparisons.
     pub loops: Option<PairLoop>,
+    /// How the inner steps of [`Engine::run`] run their force pass and fused pass: as one
+    /// sweep over the force blocks ([`Engine::sweep`]) or as two passes (each a job of the
+    /// team). `None` (the default): the sweep on one thread, the two passes on a team or a
+    /// rayon pool of several threads, the faster of each measured on two cores (BENCHMARKS.md);
+    /// `Some(true)`: the sweep on one thread or a team (a rayon pool of several threads runs
+    /// the two passes); `Some(false)`: the two passes. All give the same bits: the choice is
+    /// for tests and timing comparisons.
+    pub sweep: Option<bool>,
     /// What each thread of the team reads from the others in a step, to prefetch (rebuilt
     /// with the pair list).
     plan: SharePlan,
@@ -178,6 +186,8 @@ pub struct Engine {
     /// bodies alone and their net forces in the block sums alone, the particle arrays not yet
     /// written ([`Engine::settle`] writes them).
     deferred: bool,
+    /// The bookkeeping of the inner steps' sweeps ([`Engine::sweep`]).
+    sweep_flags: sweep::SweepFlags,
 }
 
 impl Engine {
@@ -628,8 +638,13 @@ impl Engine {
         cell: CellStep,
     ) -> SimResult<(f64, Option<usize>)> {
         let kick = (state.dt, second_kick_matrix(l, state.dt));
-        let on_one_thread = self.team.is_none() && rayon::current_num_threads() == 1;
-        let swept = if on_one_thread {
+        // the sweep runs on the team or on this thread alone, not on a larger rayon pool
+        let alone = self.team.is_none() && rayon::current_num_threads() == 1;
+        let sweeps = match self.sweep {
+            None => alone,
+            Some(sweep) => sweep && (alone || self.team.is_some()),
+        };
+        let swept = if sweeps {
             self.sweep(state, l, kick, cell)
         } else {
             None

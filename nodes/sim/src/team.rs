@@ -306,6 +306,57 @@ impl Team {
         }
     }
 
+    /// Runs `job(next)` once on every thread of the team that joins (the caller always does)
+    /// and returns when all have left it, for a pass of `parts` parts whose work depends on
+    /// other parts: `next()` hands the calling thread its next part, each part to one thread,
+    /// the shares and the taking from other shares as in [`Team::for_each_part`] (`None`: no
+    /// part left to claim). The job may go on after `next()` returns `None` (for work that
+    /// waits on parts other threads claimed): by then every part has been claimed, or is left
+    /// to its owner, a thread already working on the job that claims it next. A
+    /// panic in any call is re-raised here. Without the team (busy, or of one thread) the
+    /// caller runs the job alone, its `next()` yielding every part in order.
+    pub fn for_each_thread_claiming(
+        &self,
+        parts: usize,
+        job: impl Fn(&mut dyn FnMut() -> Option<usize>) + Sync,
+    ) {
+        let size = self.size();
+        let shares: Vec<Share> = (0..size)
+            .map(|t| Share::new(share_start(t, parts, size), share_start(t + 1, parts, size)))
+            .collect();
+        let on_thread = |me: usize| {
+            let mut others = (me + 1..size).chain(0..me);
+            let mut stealing_from = None;
+            let mut next = || -> Option<usize> {
+                if let Some(k) = shares[me].claim_front() {
+                    return Some(k);
+                }
+                loop {
+                    let t = match stealing_from {
+                        Some(t) => t,
+                        None => {
+                            let t = others.next()?;
+                            stealing_from = Some(t);
+                            t
+                        }
+                    };
+                    match shares[t].steal_back() {
+                        Some(k) => return Some(k),
+                        None => stealing_from = None,
+                    }
+                }
+            };
+            job(&mut next);
+        };
+        match self.busy.try_lock() {
+            Ok(_guard) if size > 1 && parts > 0 => self.lead(&on_thread),
+            _ => {
+                let mut all = 0..parts;
+                job(&mut || all.next());
+            }
+        }
+    }
+
     /// Publishes `job`, works on it, closes it and waits for the members still on it.
     fn lead(&self, job: &(dyn Fn(usize) + Sync)) {
         if let Some(core) = self.leader_core
@@ -436,6 +487,37 @@ mod tests {
                 });
                 for (k, p) in parts.iter().enumerate() {
                     assert_eq!(p.1, (k * round) as u64 + 1, "size {size} round {round}");
+                }
+            }
+        }
+    }
+
+    /// `for_each_thread_claiming` hands every part to exactly one thread, and a thread that
+    /// waits after its last claim for the parts the others claimed sees them all done (the
+    /// pattern of the engine's sweep: here every thread waits for all parts).
+    #[test]
+    fn claiming_jobs_hand_every_part_to_one_thread_and_waiting_ends() {
+        for size in 1..=4 {
+            let team = Team::new(size).expect("spawning the team");
+            for round in 0..200 {
+                let parts = 1 + round % 9;
+                let claims: Vec<AtomicU64> = (0..parts).map(|_| AtomicU64::new(0)).collect();
+                let done = AtomicUsize::new(0);
+                team.for_each_thread_claiming(parts, |next| {
+                    while let Some(k) = next() {
+                        claims[k].fetch_add(1, Ordering::Relaxed);
+                        done.fetch_add(1, Ordering::Release);
+                    }
+                    while done.load(Ordering::Acquire) < parts {
+                        std::hint::spin_loop();
+                    }
+                });
+                for (k, c) in claims.iter().enumerate() {
+                    assert_eq!(
+                        c.load(Ordering::Relaxed),
+                        1,
+                        "size {size} round {round} part {k}"
+                    );
                 }
             }
         }

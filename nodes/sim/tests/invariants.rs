@@ -126,26 +126,42 @@ fn sixteen_force_blocks_give_the_same_bits_for_any_team() {
     assert_eq!(back.neighbors.force_blocks_count(), 16);
 }
 
+/// A team of 2 or 3 gives the bits of one thread, with the inner steps of its runs as the
+/// default chooses them (two passes on a team, one sweep over the force blocks on one thread)
+/// and with each forced either way (`Engine::sweep`).
 #[test]
 fn a_thread_team_gives_the_same_bits_as_the_pool() {
-    let pooled = with_threads(1, || {
-        let mut lab = deforming_lab();
-        run(&mut lab, 300);
-        lab
-    });
-    for threads in [2, 3] {
+    let pooled = |sweep: Option<bool>| {
+        with_threads(1, || {
+            let mut lab = deforming_lab();
+            lab.engine_mut().sweep = sweep;
+            run(&mut lab, 300);
+            lab
+        })
+    };
+    let reference = pooled(None);
+    assert_eq!(
+        checkpoint::digest(&pooled(Some(false))),
+        checkpoint::digest(&reference),
+        "one thread, two passes"
+    );
+    for (threads, sweep) in [2, 3]
+        .into_iter()
+        .flat_map(|t| [None, Some(true), Some(false)].map(|s| (t, s)))
+    {
         let teamed = {
             let mut lab = deforming_lab();
             lab.engine_mut().use_team(threads).unwrap();
+            lab.engine_mut().sweep = sweep;
             assert_eq!(lab.engine_mut().team_threads(), threads);
             run(&mut lab, 300);
             lab
         };
         assert!(teamed.sim.neighbors.builds >= 3);
         assert_eq!(
-            checkpoint::digest(&pooled),
+            checkpoint::digest(&reference),
             checkpoint::digest(&teamed),
-            "team of {threads}"
+            "team of {threads}, sweep {sweep:?}"
         );
     }
 }
@@ -258,7 +274,8 @@ fn a_fused_run_gives_the_bits_of_single_steps() {
 }
 
 /// A run that blows up leaves the same state on one thread (where its inner steps are one
-/// sweep over the force blocks), on two (two passes) and on a team of two, bit for bit, and
+/// sweep over the force blocks), on two (two passes) and on a team of two (two passes, and
+/// the sweep), bit for bit, and
 /// the state single steps leave, as `Engine::run` documents. Blown up by a time step far above
 /// the stability limit:
 ///
@@ -299,28 +316,27 @@ fn a_fused_run_that_blows_up_leaves_the_state_of_single_steps() {
                 e.step(&mut stepped, &l).err()
             })
             .expect("single steps blow up");
-        let fused_run = |threads: usize, team: usize| {
+        let fused_run = |threads: usize, team: usize, sweep: Option<bool>| {
             with_threads(threads, || {
                 let mut fused = unstable();
                 let mut e = engine();
                 e.use_team(team).expect("a team");
+                e.sweep = sweep;
                 let error = e
                     .run(&mut fused, &l, 100_000)
                     .expect_err("the run blows up");
                 (fused, error.to_string())
             })
         };
-        let (fused, fused_error) = fused_run(1, 1);
-        for (threads, team) in [(2, 1), (1, 2)] {
-            let (other, error) = fused_run(threads, team);
-            assert_eq!(
-                error, fused_error,
-                "{what}: {threads} threads, team of {team}"
-            );
+        let (fused, fused_error) = fused_run(1, 1, None);
+        for (threads, team, sweep) in [(2, 1, None), (1, 2, None), (1, 2, Some(true))] {
+            let (other, error) = fused_run(threads, team, sweep);
+            let case = format!("{what}: {threads} threads, team of {team}, sweep {sweep:?}");
+            assert_eq!(error, fused_error, "{case}");
             assert_eq!(
                 checkpoint::digest(&other),
                 checkpoint::digest(&fused),
-                "{what}: {threads} threads, team of {team}"
+                "{case}"
             );
         }
         eprintln!("{what}: step {}: {stepped_error}", stepped.step);

@@ -151,6 +151,16 @@ struct Args {
     /// against 1 thread.
     #[arg(long, requires = "paired_blocks", value_parser = parse_pair_loop)]
     against_pair_loop: Option<PairLoop>,
+    /// How the inner steps of `Engine::run` run (`Engine::sweep`; all give the same bits):
+    /// `auto` (one sweep over the force blocks on one thread, two passes on several),
+    /// `sweep` (the sweep on a team too) or `two-passes`.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "sweep", "two-passes"])]
+    inner_steps: String,
+    /// With --paired-blocks: time --threads threads with --inner-steps against --threads
+    /// threads with these inner steps (auto, sweep or two-passes), on a copy of the state
+    /// (the digests must agree), instead of against 1 thread.
+    #[arg(long, requires = "paired_blocks", value_parser = ["auto", "sweep", "two-passes"])]
+    against_inner_steps: Option<String>,
     /// With --paired-blocks B: time the packing tiled K x K (on top of --replicate) against the
     /// packing itself, both on --threads threads, alternating B steps of the tiled copy with
     /// K^2 B steps of the other (the same particle-steps, so that both meet the same phases of
@@ -179,9 +189,19 @@ struct Args {
     calibrate_elements: u64,
 }
 
+/// `Engine::sweep` of an `--inner-steps` value (one of the values clap allows).
+fn inner_steps(value: &str) -> Option<bool> {
+    match value {
+        "sweep" => Some(true),
+        "two-passes" => Some(false),
+        _ => None,
+    }
+}
+
 /// Gives `engine` the team of `--parallel team` (bound to cores with `--pin`).
 fn give_team(args: &Args, engine: &mut Engine) -> Result<()> {
     engine.loops = Some(pair_loop(args)?);
+    engine.sweep = inner_steps(&args.inner_steps);
     ensure!(
         !args.pin || args.parallel == "team",
         "--pin binds the threads of a team: it needs --parallel team"
@@ -198,9 +218,12 @@ fn give_team(args: &Args, engine: &mut Engine) -> Result<()> {
 
 /// `--paired-blocks`: --threads threads (team or pool) against 1 thread, alternating.
 fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
+    let against_other = args.against_force_blocks.is_some()
+        || args.against_pair_loop.is_some()
+        || args.against_inner_steps.is_some();
     ensure!(
-        args.threads > 1 || args.against_force_blocks.is_some() || args.against_pair_loop.is_some(),
-        "--paired-blocks needs --threads 2 or more (or --against-force-blocks, --against-pair-loop)"
+        args.threads > 1 || against_other,
+        "--paired-blocks needs --threads 2 or more (or --against-force-blocks, --against-pair-loop, --against-inner-steps)"
     );
     ensure!(
         !args.forces_only,
@@ -214,7 +237,7 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
             .set_force_blocks_count(b)
             .context("--against-force-blocks")?;
         args.threads
-    } else if args.against_pair_loop.is_some() {
+    } else if args.against_pair_loop.is_some() || args.against_inner_steps.is_some() {
         args.threads
     } else {
         1
@@ -226,6 +249,10 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
         give_team(args, &mut engine_1)?;
     } else {
         engine_1.loops = Some(pair_loop(args)?);
+        engine_1.sweep = inner_steps(&args.inner_steps);
+    }
+    if let Some(against) = &args.against_inner_steps {
+        engine_1.sweep = inner_steps(against);
     }
     if let Some(against) = args.against_pair_loop {
         ensure!(
@@ -253,7 +280,7 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
     };
     ensure!(
         !args.calibrate_in_run || reference_threads == 1,
-        "--calibrate-in-run compares --threads threads with 1: not with --against-force-blocks or --against-pair-loop"
+        "--calibrate-in-run compares --threads threads with 1: not with --against-force-blocks, --against-pair-loop or --against-inner-steps"
     );
     run(&pool_n, &mut engine_n, &mut many, args.warmup)?;
     let warm_1 = run(&pool_1, &mut engine_1, &mut one, args.warmup)?;
@@ -336,12 +363,16 @@ fn paired(args: &Args, mut many: SimState, l: &Mat2) -> Result<()> {
         t_1 / t_n
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{blocks_n},\"reference_threads\":{reference_threads},\"reference_force_blocks\":{blocks_1},\"pair_loop\":\"{loops_n}\",\"reference_pair_loop\":\"{loops_1}\",\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{}{loops_json},\"digest\":\"{digest_n}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{blocks_n},\"reference_threads\":{reference_threads},\"reference_force_blocks\":{blocks_1},\"pair_loop\":\"{loops_n}\",\"reference_pair_loop\":\"{loops_1}\",\"inner_steps\":\"{}\",\"reference_inner_steps\":\"{}\",\"paired_blocks\":{},\"run_steps\":{},\"particle_steps_per_s\":{},\"one_thread_particle_steps_per_s\":{},\"speedup\":{}{loops_json},\"digest\":\"{digest_n}\"}}",
         args.steps,
         args.threads,
         args.parallel,
         args.pin,
         engine_n.team().map_or(0, |t| t.unbound_threads()),
+        args.inner_steps,
+        args.against_inner_steps
+            .as_deref()
+            .unwrap_or(&args.inner_steps),
         args.paired_blocks,
         args.run_steps.max(1),
         num(work / t_n),
@@ -464,6 +495,7 @@ fn independent(args: &Args, state: &SimState, l: &Mat2) -> Result<()> {
                     own.install(|| {
                         let mut e = Engine::new();
                         e.loops = Some(pair_loop(args)?);
+                        e.sweep = inner_steps(&args.inner_steps);
                         let warm = timed_run(args, &mut e, &mut s, l, args.warmup)?;
                         let per_step = if args.warmup > 0 {
                             warm / args.warmup as f64
@@ -757,7 +789,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.steps as f64 / rebuilds.max(1) as f64
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"pair_loop\":\"{}\",\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"pair_loop\":\"{}\",\"inner_steps\":\"{}\",\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
         args.steps,
         args.threads,
         args.parallel,
@@ -774,6 +806,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         num(pairs),
         args.forces_only,
         pair_loop(args)?.name(),
+        args.inner_steps,
         num(args.mu),
         num(args.zeta),
         dem_sim::checkpoint::digest(&state),
