@@ -146,15 +146,43 @@ impl SharePlan {
             }
         }
     }
+
+    /// [`SharePlan::prefetch_bodies`] and [`SharePlan::prefetch_entries`] on the arrays at
+    /// `bodies` (`disks` long) and `sums` (`sums_len` long), without making references to
+    /// them: for a pass in which other threads may be writing other parts of the arrays.
+    pub(crate) fn prefetch_raw(
+        &self,
+        t: usize,
+        (bodies, disks): (*const Body, usize),
+        (sums, sums_len): (*const Accumulated, usize),
+    ) {
+        for &d in self.foreign_bodies(t) {
+            if (d as usize) < disks {
+                prefetch_at(bodies.wrapping_add(d as usize));
+            }
+        }
+        for &e in self.foreign_entries(t) {
+            if (e as usize) < sums_len {
+                prefetch_at(sums.wrapping_add(e as usize));
+            }
+        }
+    }
 }
 
 /// Asks the cache for the lines of `*value` (a hint: it reads nothing and cannot fault).
 #[inline]
 fn prefetch<T>(value: &T) {
+    prefetch_at(value as *const T);
+}
+
+/// Asks the cache for the lines of the `T` at `at` (a hint: it reads nothing and cannot
+/// fault, whatever the address).
+#[inline]
+fn prefetch_at<T>(at: *const T) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        let first = (value as *const T).cast::<i8>();
+        let first = at.cast::<i8>();
         let last = first.wrapping_add(std::mem::size_of::<T>().saturating_sub(1));
         // SAFETY: a prefetch is only a hint to the cache: it does not dereference the address
         // and raises no fault, and SSE (which provides it) is part of every x86_64 CPU.
@@ -164,5 +192,5 @@ fn prefetch<T>(value: &T) {
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = value;
+    let _ = at;
 }

@@ -306,7 +306,8 @@ impl Team {
         }
     }
 
-    /// Runs `job(next)` once on every thread of the team that joins (the caller always does)
+    /// Runs `job(me, next)` once on every thread `me` of the team that joins (the caller, 0,
+    /// always does)
     /// and returns when all have left it, for a pass of `parts` parts whose work depends on
     /// other parts: `next()` hands the calling thread its next part, each part to one thread,
     /// the shares and the taking from other shares as in [`Team::for_each_part`] (`None`: no
@@ -318,7 +319,7 @@ impl Team {
     pub fn for_each_thread_claiming(
         &self,
         parts: usize,
-        job: impl Fn(&mut dyn FnMut() -> Option<usize>) + Sync,
+        job: impl Fn(usize, &mut dyn FnMut() -> Option<usize>) + Sync,
     ) {
         let size = self.size();
         let shares: Vec<Share> = (0..size)
@@ -346,13 +347,13 @@ impl Team {
                     }
                 }
             };
-            job(&mut next);
+            job(me, &mut next);
         };
         match self.busy.try_lock() {
             Ok(_guard) if size > 1 && parts > 0 => self.lead(&on_thread),
             _ => {
                 let mut all = 0..parts;
-                job(&mut || all.next());
+                job(0, &mut || all.next());
             }
         }
     }
@@ -503,7 +504,7 @@ mod tests {
                 let parts = 1 + round % 9;
                 let claims: Vec<AtomicU64> = (0..parts).map(|_| AtomicU64::new(0)).collect();
                 let done = AtomicUsize::new(0);
-                team.for_each_thread_claiming(parts, |next| {
+                team.for_each_thread_claiming(parts, |_, next| {
                     while let Some(k) = next() {
                         claims[k].fetch_add(1, Ordering::Relaxed);
                         done.fetch_add(1, Ordering::Release);

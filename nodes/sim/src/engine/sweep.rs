@@ -114,6 +114,8 @@ struct Sweep<'a> {
     per_block: usize,
     starts: &'a [usize],
     flags: &'a SweepFlags,
+    /// What each thread of the team reads from the others, to prefetch as it starts.
+    plan: &'a crate::share_plan::SharePlan,
     sweep: u64,
     /// Set when a thread panics, so that the others stop waiting.
     abort: AtomicBool,
@@ -220,7 +222,11 @@ impl Sweep<'_> {
     /// One thread's share of the sweep: the blocks `next` hands it, each followed by its ready
     /// ranges, then every range still waiting as its blocks complete. Returns the worst overlap
     /// and drift note of what it ran.
-    fn run(&self, next: &mut dyn FnMut() -> Option<usize>) -> (WorstOverlap, (f64, Option<usize>)) {
+    fn run(
+        &self,
+        me: usize,
+        next: &mut dyn FnMut() -> Option<usize>,
+    ) -> (WorstOverlap, (f64, Option<usize>)) {
         /// Tells the other threads to stop waiting if this one unwinds.
         struct Abort<'a>(&'a AtomicBool);
         impl Drop for Abort<'_> {
@@ -231,6 +237,11 @@ impl Sweep<'_> {
             }
         }
         let _abort = Abort(&self.abort);
+        self.plan.prefetch_raw(
+            me,
+            (self.bodies.cast_const(), self.disks),
+            (self.sums.cast_const(), self.sums_len),
+        );
         let (mut worst, mut drift) = (WorstOverlap::default(), (0.0, None));
         while let Some(b) = next() {
             worst = worse(worst, self.block(b));
@@ -279,6 +290,7 @@ impl Engine {
         let n = state.particles.len();
         // the layout made for the current pairs, and the ranges that follow it
         state.neighbors.force_pass_parts(n);
+        self.refresh_plan(state);
         self.refresh_ranges(state);
         let loops = self.loops_in_use();
         // the layout is read while the list's contact state is written: out of the list for
@@ -325,6 +337,7 @@ impl Engine {
             per_block: ranges / blocks,
             starts: &self.ranges.1,
             flags: &self.sweep_flags,
+            plan: &self.plan,
             sweep,
             abort: AtomicBool::new(false),
             disks: n,
@@ -339,8 +352,8 @@ impl Engine {
             torque,
         };
         let results = Mutex::new((WorstOverlap::default(), (0.0, None)));
-        let work = |next: &mut dyn FnMut() -> Option<usize>| {
-            let (w, d) = job.run(next);
+        let work = |me: usize, next: &mut dyn FnMut() -> Option<usize>| {
+            let (w, d) = job.run(me, next);
             let mut all = results.lock().unwrap_or_else(|e| e.into_inner());
             *all = (worse(all.0, w), worst_drift(all.1, d));
         };
@@ -348,7 +361,7 @@ impl Engine {
             Some(team) => team.for_each_thread_claiming(blocks, work),
             None => {
                 let mut all = 0..blocks;
-                work(&mut || all.next());
+                work(0, &mut || all.next());
             }
         }
         let done = results.into_inner().unwrap_or_else(|e| e.into_inner());
