@@ -23,7 +23,10 @@
 //! passes run on the current rayon pool, or on a persistent [`crate::team::Team`] after
 //! [`Engine::use_team`]. [`Engine::run`] (a control period at one `L`) fuses stage 4 of each
 //! step with stage 1 of the next into one pass over the disks: two passes and two thread
-//! synchronisations per step instead of three, with the bits of single steps.
+//! synchronisations per step instead of three, with the bits of single steps. Inside a run the
+//! disks' velocities, spins and net forces stay in the engine and no pair forces are stored
+//! until its last step; on one thread each inner step is a single sweep over the force
+//! blocks (`nodes/sim/src/engine/sweep.rs`).
 
 use std::sync::Arc;
 
@@ -167,13 +170,13 @@ pub struct Engine {
     /// (one the CPU lacks falls back to the fastest it has). All give the same bits: the choice
     /// is for tests and timing comparisons.
     pub loops: Option<PairLoop>,
-    /// How the inner steps of [`Engine::run`] run their force pass and fused pass: as one
-    /// sweep over the force blocks ([`Engine::sweep`]) or as two passes (each a job of the
-    /// team). `None` (the default): the sweep on one thread, the two passes on a team or a
-    /// rayon pool of several threads, the faster of each measured on two cores (BENCHMARKS.md);
-    /// `Some(true)`: the sweep on one thread or a team (a rayon pool of several threads runs
-    /// the two passes); `Some(false)`: the two passes. All give the same bits: the choice is
-    /// for tests and timing comparisons.
+    /// How the inner steps of [`Engine::run`] run their force pass and fused pass: as one sweep
+    /// over the force blocks (`nodes/sim/src/engine/sweep.rs`) or as two passes (each a job of the
+    /// team). `None` (the default): the sweep on one thread, the two passes on a team or a rayon
+    /// pool of several threads, the faster of each measured on two cores (BENCHMARKS.md);
+    /// `Some(true)`: the sweep on one thread or a team (a rayon pool of several threads runs the
+    /// two passes); `Some(false)`: the two passes. All give the same bits: the choice is for tests
+    /// and timing comparisons.
     pub sweep: Option<bool>,
     /// What each thread of the team reads from the others in a step, to prefetch (rebuilt
     /// with the pair list).
@@ -186,7 +189,7 @@ pub struct Engine {
     /// bodies alone and their net forces in the block sums alone, the particle arrays not yet
     /// written ([`Engine::settle`] writes them).
     deferred: bool,
-    /// The bookkeeping of the inner steps' sweeps ([`Engine::sweep`]).
+    /// The bookkeeping of the inner steps' sweeps (`Engine::sweep_inner_step`).
     sweep_flags: sweep::SweepFlags,
 }
 
@@ -570,9 +573,10 @@ impl Engine {
     /// writes everything, so the state after the run is the one `steps` calls of
     /// [`Engine::step`] leave, bit for bit.
     ///
-    /// On one thread (no team, a rayon pool of one) each inner step's force pass and fused
-    /// pass are one sweep over the force blocks, each block's disks integrated as soon as its
-    /// pairs are done ([`Engine::sweep`]): the same bits, fewer bytes through the caches.
+    /// On one thread (no team, a rayon pool of one) each inner step's force pass and fused pass are
+    /// one sweep over the force blocks, each block's disks integrated as soon as its pairs are done
+    /// (`nodes/sim/src/engine/sweep.rs`; chosen by [`Engine::sweep`]): the same bits, fewer bytes
+    /// through the caches.
     ///
     /// If a step fails, the error is returned with the velocities, spins and net forces
     /// written back first. The error (step, subject, value) is the one [`Engine::step`]
@@ -623,13 +627,12 @@ impl Engine {
         Ok(())
     }
 
-    /// An inner step of [`Engine::run`] whose first half is done and whose neighbour search
-    /// passed: the force pass (no pair forces stored) and the fused pass with the next step's
-    /// first half, the cell advanced to `next` (`cell`). On one thread the two passes are one
-    /// sweep over the force blocks ([`Engine::sweep`], the same bits). An overlap beyond the
-    /// limit is reported once the fused pass is done (the error names the step, contact and
-    /// value that [`Engine::step`] names), so that the state it leaves is the same for any
-    /// number of threads.
+    /// An inner step of [`Engine::run`] whose first half is done and whose neighbour search passed:
+    /// the force pass (no pair forces stored) and the fused pass with the next step's first half,
+    /// the cell advanced to `next` (`cell`). On one thread the two passes are one sweep over the
+    /// force blocks (`Engine::sweep_inner_step`, the same bits). An overlap beyond the limit is
+    /// reported once the fused pass is done (the error names the step, contact and value that
+    /// [`Engine::step`] names), so that the state it leaves is the same for any number of threads.
     fn inner_step(
         &mut self,
         state: &mut SimState,
@@ -645,7 +648,7 @@ impl Engine {
             Some(sweep) => sweep && (alone || self.team.is_some()),
         };
         let swept = if sweeps {
-            self.sweep(state, l, kick, cell)
+            self.sweep_inner_step(state, l, kick, cell)
         } else {
             None
         };

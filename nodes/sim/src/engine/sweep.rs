@@ -280,7 +280,7 @@ impl Engine {
     /// and the first half's drift note, as the two passes return them. `None` (nothing done)
     /// for a list whose ranges do not follow its blocks (no pairs): the caller then runs the
     /// two passes.
-    pub(super) fn sweep(
+    pub(super) fn sweep_inner_step(
         &mut self,
         state: &mut SimState,
         l: &Mat2,
