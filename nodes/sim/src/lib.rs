@@ -20,6 +20,7 @@ pub mod forces;
 #[cfg(target_arch = "x86_64")]
 mod fused_avx2;
 pub mod gas;
+pub mod huge_pages;
 pub mod lammps;
 pub mod neighbors;
 pub mod oscillation;

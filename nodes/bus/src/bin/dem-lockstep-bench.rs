@@ -14,6 +14,10 @@ use dem_servo::{ServoLaw, Targets};
 use dem_sim::lammps::{self, MassConvention};
 use dem_sim::programme::{Lab, Scale};
 
+/// Large arrays on huge pages ([`dem_sim::huge_pages`]).
+#[global_allocator]
+static ALLOC: dem_sim::huge_pages::HugePages = dem_sim::huge_pages::HugePages;
+
 #[derive(Parser)]
 #[command(about = "Lock-step overhead: servo in-process vs in another process")]
 struct Args {

@@ -34,6 +34,10 @@ use iceoryx2::prelude::Node;
 use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
+/// Large arrays on huge pages ([`dem_sim::huge_pages`]).
+#[global_allocator]
+static ALLOC: dem_sim::huge_pages::HugePages = dem_sim::huge_pages::HugePages;
+
 #[derive(Parser)]
 #[command(about = "Simulator node (lock step with dem-servo over iceoryx2)")]
 struct Args {

@@ -13,6 +13,10 @@ use clap::Parser;
 use dem_orchestrator::campaign::CampaignFile;
 use dem_orchestrator::run::{Options, default_bin_dir, run_campaign};
 
+/// Large arrays on huge pages ([`dem_sim::huge_pages`]).
+#[global_allocator]
+static ALLOC: dem_sim::huge_pages::HugePages = dem_sim::huge_pages::HugePages;
+
 #[derive(Parser)]
 #[command(about = "Run or resume a stress-probe campaign over a pool of dem-sim workers")]
 struct Args {

@@ -14,6 +14,10 @@ use dem_analysis::input::read_network;
 use dem_analysis::rigidity::{RigidityKnob, RigiditySweep};
 use dem_study::rigidity;
 
+/// Large arrays on huge pages ([`dem_sim::huge_pages`]).
+#[global_allocator]
+static ALLOC: dem_sim::huge_pages::HugePages = dem_sim::huge_pages::HugePages;
+
 /// Where the stiffness matrix becomes singular: floppy modes, lowest eigenvalues and moduli
 /// of a network against K_T/K_N or the fraction of contacts removed.
 #[derive(Parser, Debug)]

@@ -9,6 +9,10 @@ use clap::Parser;
 use dem_study::{Event, RunOptions, StudyFile, outputs, run_study};
 use indicatif::{ProgressBar, ProgressStyle};
 
+/// Large arrays on huge pages ([`dem_sim::huge_pages`]).
+#[global_allocator]
+static ALLOC: dem_sim::huge_pages::HugePages = dem_sim::huge_pages::HugePages;
+
 /// Speed against accuracy: sweeps knobs on one investigation point and charts wall time
 /// against error relative to a tight reference.
 #[derive(Parser, Debug)]

@@ -63,6 +63,10 @@ use dem_sim::forces::{Accumulated, Body, ForceInputs, PairLoop, contact_forces_a
 use dem_sim::lammps::{self, MassConvention};
 use dem_sim::{Cell, ContactLaw, DampingModel, Engine, Mat2, Particles, SimState};
 
+/// Large arrays on huge pages ([`dem_sim::huge_pages`]).
+#[global_allocator]
+static ALLOC: dem_sim::huge_pages::HugePages = dem_sim::huge_pages::HugePages;
+
 #[derive(Parser)]
 #[command(about = "Time Engine::step on a LAMMPS packing (JSON summary on stdout)")]
 struct Args {

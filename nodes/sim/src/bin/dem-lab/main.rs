@@ -16,6 +16,10 @@ use dem_sim::programme::{LAB_CHECKPOINT, Lab, Sample, prepare};
 use dem_sim::scene::Scene;
 use indicatif::{ProgressBar, ProgressStyle};
 
+/// Large arrays on huge pages ([`dem_sim::huge_pages`]).
+#[global_allocator]
+static ALLOC: dem_sim::huge_pages::HugePages = dem_sim::huge_pages::HugePages;
+
 #[derive(Parser)]
 #[command(about = "Prepare a specimen and run its biaxial test, in-process")]
 struct Args {
