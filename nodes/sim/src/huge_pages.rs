@@ -5,9 +5,9 @@
 //! thousands of pages, more than the core's TLB holds, so the step pays page walks (costly
 //! under a hypervisor) on top of its cache misses. Most Linux systems hand out huge pages only
 //! to memory that asks for them (`/sys/kernel/mm/transparent_hugepage/enabled` = `madvise`).
-//! [`HugePages`] asks: every allocation of [`HUGE_PAGE`] bytes or more is aligned to a huge
-//! page and advised `MADV_HUGEPAGE` before it is first touched; smaller ones go to the system
-//! allocator unchanged. Where the kernel refuses (or on other systems) the advice is ignored
+//! [`HugePages`] asks: every allocation of [`LARGE_ALLOCATION`] bytes or more gets whole huge
+//! pages, aligned to one and advised `MADV_HUGEPAGE` before they are first touched; smaller
+//! ones go to the system allocator unchanged. Where the kernel refuses (or on other systems) the advice is ignored
 //! and the memory is ordinary memory: nothing but the speed depends on it.
 //!
 //! Install it in a binary with
@@ -15,105 +15,132 @@
 //! Where the memory lies changes no arithmetic: results are the same bits with or without it.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, Ordering};
 
-/// Size of a huge page, and the size from which an allocation is placed on them (bytes).
+/// Size of a huge page (bytes).
 pub const HUGE_PAGE: usize = 2 << 20;
 
-/// The system allocator, with allocations of [`HUGE_PAGE`] bytes or more aligned to huge pages
-/// and advised to be backed by them (see the module documentation).
+/// Size from which an allocation is placed on huge pages (bytes): its block is then a whole
+/// number of huge pages, so at most half of it is slack.
+pub const LARGE_ALLOCATION: usize = HUGE_PAGE / 2;
+
+/// The system allocator, with allocations of [`LARGE_ALLOCATION`] bytes or more rounded up to
+/// whole huge pages, aligned to them and advised to be backed by them (see the module
+/// documentation).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct HugePages;
 
-/// Whether an allocation of `size` bytes goes on huge pages.
-#[inline]
-fn is_large(size: usize) -> bool {
-    size >= HUGE_PAGE
+/// Whether large allocations are advised (see [`set_advice`]).
+static ADVICE: AtomicBool = AtomicBool::new(true);
+
+/// Turns the huge-page advice for allocations made from now on on or off (on by default), so
+/// that a benchmark can compare the two in one binary. Large allocations stay rounded up and
+/// aligned to huge pages either way; blocks already advised keep their advice.
+pub fn set_advice(on: bool) {
+    ADVICE.store(on, Ordering::Relaxed);
 }
 
-/// The layout asked of the system allocator for `layout`: aligned to a huge page if large.
+/// Whether large allocations made now are advised to use huge pages ([`set_advice`]).
+pub fn advice() -> bool {
+    ADVICE.load(Ordering::Relaxed)
+}
+
+/// The layout asked of the system allocator for a request of `size` bytes aligned to `align`:
+/// for a large one, whole huge pages aligned to a huge page; otherwise the request itself.
+/// `None` if the rounded size would overflow (the request then goes as it is).
 #[inline]
-fn system_layout(layout: Layout) -> Layout {
-    if is_large(layout.size()) && layout.align() < HUGE_PAGE {
-        // (a size too close to `isize::MAX` to round up to a huge page keeps its layout)
-        Layout::from_size_align(layout.size(), HUGE_PAGE).unwrap_or(layout)
-    } else {
-        layout
+fn large_layout(size: usize, align: usize) -> Option<Layout> {
+    if size < LARGE_ALLOCATION || align > HUGE_PAGE {
+        return None;
     }
+    let pages = size.checked_add(HUGE_PAGE - 1)? / HUGE_PAGE;
+    Layout::from_size_align(pages.checked_mul(HUGE_PAGE)?, HUGE_PAGE).ok()
 }
 
-/// Advises the kernel to back `size` bytes from `ptr` with huge pages (no effect on errors).
+/// Advises the kernel to back the `layout.size()` bytes from `ptr` (whole huge pages) with
+/// huge pages; ignores its refusal.
 #[inline]
-fn advise(ptr: *mut u8, size: usize) {
+fn advise(ptr: *mut u8, layout: Layout) {
     #[cfg(target_os = "linux")]
-    if !ptr.is_null() && (ptr as usize).is_multiple_of(HUGE_PAGE) {
-        // the advice covers whole huge pages inside the allocation only
-        let len = size / HUGE_PAGE * HUGE_PAGE;
-        if len > 0 {
-            // SAFETY: `ptr..ptr + len` lies inside an allocation this process owns; the advice
-            // changes how it is backed, never its contents, and its failure is harmless.
-            unsafe {
-                libc::madvise(ptr.cast(), len, libc::MADV_HUGEPAGE);
-            }
+    if !ptr.is_null() && advice() {
+        // SAFETY: `ptr..ptr + layout.size()` is a block this allocator owns; the advice changes
+        // how it is backed, never its contents, and its failure is harmless.
+        unsafe {
+            libc::madvise(ptr.cast(), layout.size(), libc::MADV_HUGEPAGE);
         }
     }
     #[cfg(not(target_os = "linux"))]
-    let _ = (ptr, size);
+    let _ = (ptr, layout);
 }
 
-// SAFETY: every request goes to `System` with a layout at least as aligned as the caller's and
-// of the same size; `dealloc` and `realloc` hand back the layout the block was allocated with
-// (`system_layout` depends on the size and alignment alone).
+// SAFETY: every request goes to `System`, as it is or as whole huge pages aligned to one (at
+// least the caller's size and alignment); `dealloc` and `realloc` hand back the layout the
+// block was allocated with, since `large_layout` depends on the size and alignment alone.
 unsafe impl GlobalAlloc for HugePages {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let system = system_layout(layout);
-        // SAFETY: `system` has the caller's non-zero size.
-        let ptr = unsafe { System.alloc(system) };
-        if system.align() != layout.align() {
-            advise(ptr, layout.size());
+        match large_layout(layout.size(), layout.align()) {
+            Some(large) => {
+                // SAFETY: `large` has a non-zero size.
+                let ptr = unsafe { System.alloc(large) };
+                advise(ptr, large);
+                ptr
+            }
+            // SAFETY: the caller's layout, of non-zero size.
+            None => unsafe { System.alloc(layout) },
         }
-        ptr
     }
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        let system = system_layout(layout);
-        if system.align() == layout.align() {
-            // SAFETY: as in `alloc`.
-            return unsafe { System.alloc_zeroed(system) };
+        match large_layout(layout.size(), layout.align()) {
+            Some(large) => {
+                // advised before the zeroing touches it, so that the zeroing faults in huge
+                // pages
+                // SAFETY: `large` has a non-zero size.
+                let ptr = unsafe { System.alloc(large) };
+                if !ptr.is_null() {
+                    advise(ptr, large);
+                    // SAFETY: `ptr` holds at least `layout.size()` bytes.
+                    unsafe { std::ptr::write_bytes(ptr, 0, layout.size()) };
+                }
+                ptr
+            }
+            // SAFETY: the caller's layout, of non-zero size.
+            None => unsafe { System.alloc_zeroed(layout) },
         }
-        // advised before the zeroing touches it, so that the zeroing faults in huge pages
-        // SAFETY: as in `alloc`.
-        let ptr = unsafe { System.alloc(system) };
-        if !ptr.is_null() {
-            advise(ptr, layout.size());
-            // SAFETY: `ptr` holds `layout.size()` bytes.
-            unsafe { std::ptr::write_bytes(ptr, 0, layout.size()) };
-        }
-        ptr
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` was allocated by `System` with `system_layout(layout)`.
-        unsafe { System.dealloc(ptr, system_layout(layout)) }
+        let system = large_layout(layout.size(), layout.align()).unwrap_or(layout);
+        // SAFETY: `ptr` was allocated by `System` with `system`.
+        unsafe { System.dealloc(ptr, system) }
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if !is_large(layout.size()) && !is_large(new_size) {
+        let old = large_layout(layout.size(), layout.align());
+        let new = large_layout(new_size, layout.align());
+        match (old, new) {
             // SAFETY: small before and after: the system's own block and layout.
-            return unsafe { System.realloc(ptr, layout, new_size) };
-        }
-        // SAFETY: the caller guarantees `new_size` with `layout.align()` is a valid layout.
-        let new_layout = unsafe { Layout::from_size_align_unchecked(new_size, layout.align()) };
-        // SAFETY: `new_layout` has a non-zero size (the caller's guarantee).
-        let new = unsafe { self.alloc(new_layout) };
-        if !new.is_null() {
-            // SAFETY: both blocks hold at least the smaller size and do not overlap; the old
-            // block was allocated by this allocator with `layout`.
-            unsafe {
-                std::ptr::copy_nonoverlapping(ptr, new, layout.size().min(new_size));
-                self.dealloc(ptr, layout);
+            (None, None) => unsafe { System.realloc(ptr, layout, new_size) },
+            // the same whole huge pages hold the new size: the block stays where it is
+            (Some(a), Some(b)) if a == b => ptr,
+            _ => {
+                // SAFETY: the caller guarantees `new_size` with `layout.align()` is a valid
+                // layout of non-zero size.
+                let new_layout =
+                    unsafe { Layout::from_size_align_unchecked(new_size, layout.align()) };
+                // SAFETY: as above.
+                let moved = unsafe { self.alloc(new_layout) };
+                if !moved.is_null() {
+                    // SAFETY: both blocks hold at least the smaller size and do not overlap;
+                    // the old block was allocated by this allocator with `layout`.
+                    unsafe {
+                        std::ptr::copy_nonoverlapping(ptr, moved, layout.size().min(new_size));
+                        self.dealloc(ptr, layout);
+                    }
+                }
+                moved
             }
         }
-        new
     }
 }
 
@@ -125,8 +152,10 @@ mod tests {
     fn large_blocks_are_aligned_to_huge_pages_and_small_ones_keep_their_alignment() {
         let a = HugePages;
         for (size, align) in [
+            (LARGE_ALLOCATION, 8),
             (HUGE_PAGE, 8),
             (3 * HUGE_PAGE + 5, 64),
+            (LARGE_ALLOCATION - 8, 8),
             (100, 8),
             (4096, 4096),
         ] {
@@ -135,7 +164,7 @@ mod tests {
             let p = unsafe { a.alloc(layout) };
             assert!(!p.is_null());
             assert!((p as usize).is_multiple_of(align), "{size} bytes at {p:p}");
-            if size >= HUGE_PAGE {
+            if size >= LARGE_ALLOCATION {
                 assert!(
                     (p as usize).is_multiple_of(HUGE_PAGE),
                     "{size} bytes at {p:p}"
@@ -182,6 +211,29 @@ mod tests {
             }
             a.dealloc(back, Layout::from_size_align(500, 8).expect("layout"));
         }
+
+        // growth inside the same whole huge pages keeps the block where it is; beyond, it moves
+        let layout = Layout::from_size_align(LARGE_ALLOCATION + 100, 8).expect("layout");
+        // SAFETY: non-zero sizes; each realloc hands over the block it returned.
+        unsafe {
+            let p = a.alloc(layout);
+            assert!(!p.is_null());
+            *p.add(LARGE_ALLOCATION) = 42;
+            let same = a.realloc(p, layout, HUGE_PAGE);
+            assert_eq!(same, p, "grown within its huge page");
+            *same.add(HUGE_PAGE - 1) = 9;
+            let grown = Layout::from_size_align(HUGE_PAGE, 8).expect("layout");
+            let moved = a.realloc(same, grown, HUGE_PAGE + 1);
+            assert!(!moved.is_null() && (moved as usize).is_multiple_of(HUGE_PAGE));
+            assert_eq!(
+                (*moved.add(LARGE_ALLOCATION), *moved.add(HUGE_PAGE - 1)),
+                (42, 9)
+            );
+            a.dealloc(
+                moved,
+                Layout::from_size_align(HUGE_PAGE + 1, 8).expect("layout"),
+            );
+        }
     }
 
     #[test]
@@ -192,7 +244,8 @@ mod tests {
             return;
         }
         let a = HugePages;
-        let layout = Layout::from_size_align(4 * HUGE_PAGE, 8).expect("layout");
+        // a block of less than one huge page is advised too (its whole huge page)
+        let layout = Layout::from_size_align(LARGE_ALLOCATION + 4096, 8).expect("layout");
         // SAFETY: non-zero size; freed below with the same layout.
         let p = unsafe { a.alloc(layout) } as usize;
         assert!(p != 0);

@@ -110,6 +110,10 @@ struct Args {
     /// member `t` to core `t mod cores`, the stepping thread to the first core).
     #[arg(long)]
     pin: bool,
+    /// Do not advise huge pages for large arrays (`dem_sim::huge_pages::set_advice`), to
+    /// compare against the default, which does.
+    #[arg(long)]
+    no_huge_pages: bool,
     /// Run the pair loop and the per-disk passes with the portable scalar loops even where
     /// the CPU has vector units: `--pair-loop scalar` (the same bits).
     #[arg(long, conflicts_with = "pair_loop")]
@@ -455,7 +459,7 @@ fn against_replicate(args: &Args, mut small: SimState, l: &Mat2, k: usize) -> Re
         per_round.len()
     );
     println!(
-        "{{\"particles\":{n},\"tiled_particles\":{},\"tiles_per_side\":{k},\"threads\":{},\"steps_of_the_tiled\":{},\"paired_blocks\":{},\"run_steps\":{},\"ns_per_particle_step\":{},\"tiled_ns_per_particle_step\":{},\"cost_ratio\":{},\"median_round_ratio\":{}}}",
+        "{{\"particles\":{n},\"tiled_particles\":{},\"tiles_per_side\":{k},\"threads\":{},\"steps_of_the_tiled\":{},\"paired_blocks\":{},\"run_steps\":{},\"ns_per_particle_step\":{},\"tiled_ns_per_particle_step\":{},\"cost_ratio\":{},\"median_round_ratio\":{},\"huge_pages\":{}}}",
         n as u64 * tiles,
         args.threads,
         args.steps,
@@ -464,7 +468,8 @@ fn against_replicate(args: &Args, mut small: SimState, l: &Mat2, k: usize) -> Re
         num(ns_small),
         num(ns_big),
         num(ns_big / ns_small),
-        num(median)
+        num(median),
+        dem_sim::huge_pages::advice()
     );
     Ok(())
 }
@@ -793,7 +798,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.steps as f64 / rebuilds.max(1) as f64
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"pair_loop\":\"{}\",\"inner_steps\":\"{}\",\"mu\":{},\"zeta\":{},\"digest\":\"{}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"pair_loop\":\"{}\",\"inner_steps\":\"{}\",\"mu\":{},\"zeta\":{},\"huge_pages\":{},\"digest\":\"{}\"}}",
         args.steps,
         args.threads,
         args.parallel,
@@ -813,6 +818,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.inner_steps,
         num(args.mu),
         num(args.zeta),
+        dem_sim::huge_pages::advice(),
         dem_sim::checkpoint::digest(&state),
     );
     Ok(())
@@ -911,6 +917,7 @@ fn calibrate(args: &Args) -> Result<()> {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    dem_sim::huge_pages::set_advice(!args.no_huge_pages);
     if args.calibrate_parallel {
         return calibrate(&args);
     }
