@@ -7,8 +7,10 @@
 //! to memory that asks for them (`/sys/kernel/mm/transparent_hugepage/enabled` = `madvise`).
 //! [`HugePages`] asks: every allocation of [`LARGE_ALLOCATION`] bytes or more gets whole huge
 //! pages, aligned to one and advised `MADV_HUGEPAGE` before they are first touched; smaller
-//! ones go to the system allocator unchanged. Where the kernel refuses (or on other systems) the advice is ignored
-//! and the memory is ordinary memory: nothing but the speed depends on it.
+//! ones go to the system allocator unchanged. Where the kernel refuses (or on other systems)
+//! the advice is ignored and the memory is ordinary memory: nothing but the speed depends on
+//! it. The price is the slack of rounding up: at most half of a large block, and no more than
+//! 2 MiB per block.
 //!
 //! Install it in a binary with
 //! `#[global_allocator] static ALLOC: dem_sim::huge_pages::HugePages = dem_sim::huge_pages::HugePages;`.
