@@ -162,8 +162,8 @@ fn spawn_with(bin: &Path, args: &[String], log: &Path, env: &[(&str, String)]) -
         .with_context(|| format!("opening log {}", log.display()))?;
     let err = out.try_clone().context("cloning a log handle")?;
     use std::os::unix::process::CommandExt;
-    Command::new(bin)
-        .args(args)
+    let mut cmd = Command::new(bin);
+    cmd.args(args)
         // a process group of its own: a Ctrl-C at the terminal reaches the orchestrator only,
         // which stops its workers itself (and records their jobs as interrupted, not failed)
         .process_group(0)
@@ -171,7 +171,10 @@ fn spawn_with(bin: &Path, args: &[String], log: &Path, env: &[(&str, String)]) -
         .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
         .stdin(Stdio::null())
         .stdout(out)
-        .stderr(err)
+        .stderr(err);
+    // for `--exit-with-parent`: the child stops at once if this process is gone before it
+    // looks
+    dem_bus::parent::name_this_process_as_parent(&mut cmd)
         .spawn()
         .with_context(|| format!("starting {}", bin.display()))
 }

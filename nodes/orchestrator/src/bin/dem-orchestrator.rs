@@ -66,8 +66,8 @@ fn start_live_analysis(name: &str, output: &Path, bin_dir: &Path) -> Result<Chil
     let out = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
     let err = out.try_clone().context("cloning a log handle")?;
     let bin = bin_dir.join("dem-analysis");
-    Command::new(&bin)
-        .args(["--live", name, "--out"])
+    let mut cmd = Command::new(&bin);
+    cmd.args(["--live", name, "--out"])
         .arg(output.join("analysis_live"))
         .args(["--exit-with-parent", "--node-name"])
         .arg(format!("analysis_live_{name}"))
@@ -76,7 +76,8 @@ fn start_live_analysis(name: &str, output: &Path, bin_dir: &Path) -> Result<Chil
         .env("IOX2_LOG_LEVEL", "error")
         .stdin(Stdio::null())
         .stdout(out)
-        .stderr(err)
+        .stderr(err);
+    dem_bus::parent::name_this_process_as_parent(&mut cmd)
         .spawn()
         .with_context(|| format!("starting {}", bin.display()))
 }
