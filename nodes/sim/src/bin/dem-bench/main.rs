@@ -51,6 +51,10 @@
 //! independent engines' blocks, and prints their combined and lock-step speed-ups as shares of
 //! each loop's (`combined_share_of_sqrt`, `lockstep_share_of_sqrt`, ...): how close to the
 //! loops the engine's kernel itself can come on this machine, with nothing shared.
+//!
+//! The binary allocates through [`dem_sim::huge_pages::HugePages`]: arrays of 1 MiB or more
+//! lie on transparent huge pages. `--no-huge-pages` turns the advice off (the `huge_pages`
+//! field of the JSON says which), to compare the two with one binary; the bits are the same.
 
 mod parallel_loops;
 
