@@ -172,11 +172,13 @@ pub struct Engine {
     pub loops: Option<PairLoop>,
     /// How the inner steps of [`Engine::run`] run their force pass and fused pass: as one sweep
     /// over the force blocks (`nodes/sim/src/engine/sweep.rs`) or as two passes (each a job of the
-    /// team). `None` (the default): the sweep on one thread, the two passes on a team or a rayon
-    /// pool of several threads, the faster of each measured on two cores (BENCHMARKS.md);
-    /// `Some(true)`: the sweep on one thread or a team (a rayon pool of several threads runs the
-    /// two passes); `Some(false)`: the two passes. All give the same bits: the choice is for tests
-    /// and timing comparisons.
+    /// team). `None` (the default): the sweep on one thread, and on a team when at most a
+    /// third of the per-disk ranges wait for another thread's blocks
+    /// ([`SharePlan::ranges_across`]: a spatially ordered packing); otherwise, and on a rayon
+    /// pool of several threads, the two passes. The faster of each, measured on two cores
+    /// (BENCHMARKS.md). `Some(true)`: the sweep on one thread or a team (a rayon pool of several
+    /// threads runs the two passes); `Some(false)`: the two passes. All give the same bits: the
+    /// choice is for tests and timing comparisons.
     pub sweep: Option<bool>,
     /// What each thread of the team reads from the others in a step, to prefetch (rebuilt
     /// with the pair list).
@@ -423,6 +425,31 @@ impl Engine {
             .fold(WorstOverlap::default(), crate::forces::worse)
     }
 
+    /// Whether the inner steps of [`Engine::run`] on `state` are one sweep over the force
+    /// blocks (`true`) or two passes, as [`Engine::sweep`], the engine's team and the current
+    /// rayon pool decide now (the same bits either way).
+    pub fn sweeps_inner_steps(&mut self, state: &mut SimState) -> bool {
+        // the sweep runs on the team or on this thread alone, not on a larger rayon pool
+        let alone = self.team.is_none() && rayon::current_num_threads() == 1;
+        match self.sweep {
+            None => alone || (self.team.is_some() && self.sweep_suits_team(state)),
+            Some(sweep) => sweep && (alone || self.team.is_some()),
+        }
+    }
+
+    /// Whether the team runs the inner steps as one sweep ([`Engine::sweep`] `None`): at most a
+    /// third of the per-disk ranges wait for another thread's blocks. In a packing whose disks
+    /// are numbered in space order only the ranges along the shares' boundaries do; in one
+    /// numbered at random nearly all do, and the threads then wait for each other within the
+    /// sweep (measured on 2 vCPUs, BENCHMARKS.md: the sweep 0.96 times the two passes' speed on
+    /// the packing as LAMMPS wrote it, 1.03 times on it in space order).
+    fn sweep_suits_team(&mut self, state: &mut SimState) -> bool {
+        state.neighbors.force_pass_parts(state.particles.len());
+        self.refresh_plan(state);
+        let (across, ranges) = self.plan.ranges_across();
+        ranges > 0 && 3 * across <= ranges
+    }
+
     /// Remakes the team's [`SharePlan`] if the pair list, the disks or the team changed.
     fn refresh_plan(&mut self, state: &SimState) {
         let threads = self.team_threads().max(1);
@@ -641,13 +668,7 @@ impl Engine {
         cell: CellStep,
     ) -> SimResult<(f64, Option<usize>)> {
         let kick = (state.dt, second_kick_matrix(l, state.dt));
-        // the sweep runs on the team or on this thread alone, not on a larger rayon pool
-        let alone = self.team.is_none() && rayon::current_num_threads() == 1;
-        let sweeps = match self.sweep {
-            None => alone,
-            Some(sweep) => sweep && (alone || self.team.is_some()),
-        };
-        let swept = if sweeps {
+        let swept = if self.sweeps_inner_steps(state) {
             self.sweep_inner_step(state, l, kick, cell)
         } else {
             None

@@ -276,6 +276,18 @@ pub fn parse(text: &str, path: &Path, masses: MassConvention) -> SimResult<Lammp
 }
 
 impl LammpsPacking {
+    /// The packing with its disks numbered in space order
+    /// ([`crate::space_order::default_strip_order`]); `ids` follow the disks, so that every
+    /// disk keeps its LAMMPS atom id.
+    pub fn in_space_order(self) -> SimResult<Self> {
+        let order = crate::space_order::default_strip_order(&self.particles, &self.cell)?;
+        Ok(LammpsPacking {
+            particles: self.particles.renumbered(&order)?,
+            ids: order.iter().map(|&k| self.ids[k]).collect(),
+            ..self
+        })
+    }
+
     /// The state the speed benchmarks run on this packing: the contact law of the shared
     /// LAMMPS reference runs (`K_N = K_T = 1e4`, `mu = 0.3`, `zeta = 0.9` with the global
     /// dashpot of a disk of the mean diameter at areal density 1), time step `dt`, skin 0.1.

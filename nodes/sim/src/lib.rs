@@ -33,6 +33,7 @@ pub mod scene;
 pub mod share_plan;
 #[cfg(target_arch = "x86_64")]
 mod simd;
+pub mod space_order;
 pub mod stability;
 pub mod stability_probe;
 pub mod stress;

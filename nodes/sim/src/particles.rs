@@ -118,6 +118,42 @@ impl Particles {
         2.0 * self.radius.iter().sum::<f64>() / self.len().max(1) as f64
     }
 
+    /// The disks renumbered: disk `k` of the result is disk `order[k]` of `self` (every array
+    /// follows). `order` must hold every number below [`Particles::len`] once.
+    pub fn renumbered(&self, order: &[usize]) -> SimResult<Particles> {
+        let n = self.len();
+        if order.len() != n {
+            return Err(SimError::InvalidPacking(format!(
+                "a renumbering of {} disks for a packing of {n}",
+                order.len()
+            )));
+        }
+        let mut seen = vec![false; n];
+        for &k in order {
+            match seen.get_mut(k) {
+                Some(s) if !*s => *s = true,
+                _ => {
+                    return Err(SimError::InvalidPacking(format!(
+                        "a renumbering that names disk {k} twice or beyond the {n} disks"
+                    )));
+                }
+            }
+        }
+        fn pick<T: Copy>(values: &[T], order: &[usize]) -> Vec<T> {
+            order.iter().map(|&k| values[k]).collect()
+        }
+        Ok(Particles {
+            radius: pick(&self.radius, order),
+            mass: pick(&self.mass, order),
+            inertia: pick(&self.inertia, order),
+            s: pick(&self.s, order),
+            v: pick(&self.v, order),
+            omega: pick(&self.omega, order),
+            force: pick(&self.force, order),
+            torque: pick(&self.torque, order),
+        })
+    }
+
     /// Total disk area (length^2).
     pub fn solid_area(&self) -> f64 {
         self.radius

@@ -16,8 +16,13 @@
 //!
 //! On 2 vCPUs these few hundred reads made each force block of the first thread 15-20 %
 //! slower than on one thread (BENCHMARKS.md). A [`SharePlan`] lists them per thread, once per
-//! pair list; the engine prefetches a thread's list when the thread starts the first part of
-//! its share. Prefetching changes no result: it only moves data into a cache sooner.
+//! pair list; the two passes prefetch a thread's list when the thread starts the first part
+//! of its share. It also lists the bodies per force block, for the sweep of
+//! `nodes/sim/src/engine/sweep.rs`, which prefetches a block's while the thread runs the block
+//! before it: there the other thread is still working on those disks at the start of the
+//! sweep, and reading them then takes them out of its cache while it needs them (measured on
+//! 2 vCPUs: its first block then ran 1.7 times as long). Prefetching changes no result: it only
+//! moves data into a cache sooner.
 
 use crate::force_blocks::ForceBlocks;
 use crate::forces::{Accumulated, Body};
@@ -35,6 +40,12 @@ pub struct SharePlan {
     /// Per thread: entries of the blocks' flat sum buffer that its disks add up and another
     /// thread's blocks write.
     entries: Vec<Vec<u32>>,
+    /// Per force block `b`: disks whose bodies its pairs read and a thread other than the
+    /// block's (its share's) integrates, `block_bodies[block_starts[b]..block_starts[b + 1]]`.
+    block_bodies: Vec<u32>,
+    block_starts: Vec<usize>,
+    /// Ranges whose disks add up an entry that another thread's block writes, and all ranges.
+    ranges_across: (usize, usize),
 }
 
 /// The thread whose share of `parts` parts, in a team of `threads`, holds part `k`.
@@ -76,13 +87,19 @@ impl SharePlan {
         let block_owner: Vec<usize> = (0..blocks).map(|b| owner(b, blocks, threads)).collect();
         let per_block = layout.block_pairs().max(1);
         let mut bodies = vec![Vec::new(); threads];
-        for (q, p) in pairs.iter().enumerate() {
-            let t = block_owner[q / per_block];
-            for d in [p.i, p.j] {
-                if disk_owner[d as usize] as usize != t {
-                    bodies[t].push(d);
-                }
-            }
+        let (mut block_bodies, mut block_starts) = (Vec::new(), vec![0]);
+        for (b, block) in pairs.chunks(per_block).enumerate() {
+            let t = block_owner[b];
+            let mut foreign: Vec<u32> = block
+                .iter()
+                .flat_map(|p| [p.i, p.j])
+                .filter(|&d| disk_owner[d as usize] as usize != t)
+                .collect();
+            foreign.sort_unstable();
+            foreign.dedup();
+            bodies[t].extend_from_slice(&foreign);
+            block_bodies.extend_from_slice(&foreign);
+            block_starts.push(block_bodies.len());
         }
         for list in &mut bodies {
             list.sort_unstable();
@@ -98,10 +115,23 @@ impl SharePlan {
                 }
             }
         }
+        let ranges_across = range_starts
+            .windows(2)
+            .enumerate()
+            .filter(|(r, w)| {
+                let t = owner(*r, ranges, threads);
+                (w[0]..w[1]).flat_map(|d| layout.entries(d)).any(|&e| {
+                    block_owner[buffer_starts.partition_point(|&s| s <= e as usize) - 1] != t
+                })
+            })
+            .count();
         SharePlan {
             key,
             bodies,
             entries,
+            block_bodies,
+            block_starts,
+            ranges_across: (ranges_across, ranges),
         }
     }
 
@@ -129,6 +159,21 @@ impl SharePlan {
         self.entries.get(t).map_or(&[], Vec::as_slice)
     }
 
+    /// Of the per-disk ranges, those with a disk whose sums another thread's block writes
+    /// (which must wait for that thread in a sweep), and all ranges: `(0, 0)` for one thread.
+    pub fn ranges_across(&self) -> (usize, usize) {
+        self.ranges_across
+    }
+
+    /// The disks whose bodies force block `b` reads and a thread other than the one whose
+    /// share holds `b` integrates, ascending (empty for an unknown block or one thread).
+    pub fn block_foreign_bodies(&self, b: usize) -> &[u32] {
+        match (self.block_starts.get(b), self.block_starts.get(b + 1)) {
+            (Some(&first), Some(&end)) => &self.block_bodies[first..end],
+            _ => &[],
+        }
+    }
+
     /// Asks the cache for the bodies thread `t`'s force blocks will read from other threads.
     pub fn prefetch_bodies(&self, t: usize, bodies: &[Body]) {
         for &d in self.foreign_bodies(t) {
@@ -147,23 +192,17 @@ impl SharePlan {
         }
     }
 
-    /// [`SharePlan::prefetch_bodies`] and [`SharePlan::prefetch_entries`] on the arrays at
-    /// `bodies` (`disks` long) and `sums` (`sums_len` long), without making references to
-    /// them: for a pass in which other threads may be writing other parts of the arrays.
-    pub(crate) fn prefetch_raw(
+    /// Asks the cache for the bodies, in the array at `bodies` (`disks` long), that force
+    /// block `b` reads from other threads ([`SharePlan::block_foreign_bodies`]), without making
+    /// a reference to the array: for a pass in which other threads write other parts of it.
+    pub(crate) fn prefetch_block_bodies_raw(
         &self,
-        t: usize,
+        b: usize,
         (bodies, disks): (*const Body, usize),
-        (sums, sums_len): (*const Accumulated, usize),
     ) {
-        for &d in self.foreign_bodies(t) {
+        for &d in self.block_foreign_bodies(b) {
             if (d as usize) < disks {
                 prefetch_at(bodies.wrapping_add(d as usize));
-            }
-        }
-        for &e in self.foreign_entries(t) {
-            if (e as usize) < sums_len {
-                prefetch_at(sums.wrapping_add(e as usize));
             }
         }
     }

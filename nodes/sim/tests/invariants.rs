@@ -15,8 +15,18 @@ use dem_sim::stress::{StressKind, stress_tensor};
 /// The A4 fixture tiled 2x2 (1600 disks: more than one parallel chunk of disks and pairs),
 /// under fast biaxial compression with a small skin so that the list is rebuilt often.
 fn deforming_lab() -> Lab {
+    deforming_lab_numbered(false)
+}
+
+/// [`deforming_lab`], with the disks renumbered in space order if `in_space_order` (the
+/// fixture's are in the order of its random placement).
+fn deforming_lab_numbered(in_space_order: bool) -> Lab {
     let fixture = a4_lab();
-    let (p, c) = dem_sim::tiling::tile(&fixture.sim.particles, &fixture.sim.cell, 2).unwrap();
+    let (mut p, c) = dem_sim::tiling::tile(&fixture.sim.particles, &fixture.sim.cell, 2).unwrap();
+    if in_space_order {
+        let order = dem_sim::space_order::default_strip_order(&p, &c).unwrap();
+        p = p.renumbered(&order).unwrap();
+    }
     let sim = dem_sim::SimState::new(p, c, fixture.sim.law, fixture.sim.dt, 0.01).unwrap();
     let t0 = fixture.scale.time_unit();
     let mut lab = Lab::new(
@@ -164,6 +174,56 @@ fn a_thread_team_gives_the_same_bits_as_the_pool() {
             "team of {threads}, sweep {sweep:?}"
         );
     }
+}
+
+/// On the packing numbered in space order, with 16 force blocks, teams of 2, 3 and 4 give
+/// the bits of one thread whichever way the inner steps run: each range waits for every block
+/// that touches its disks and is run by the thread that ran its own block, each share with its
+/// last two blocks swapped. The default runs the inner steps of a team of 2 as one sweep
+/// there (3 or 4 of the 16 ranges wait for the other thread), and on the fixture's own
+/// (random) numbering as two passes.
+#[test]
+fn space_ordered_teams_sweep_and_give_the_bits_of_one_thread() {
+    let lab = |in_space_order: bool, team: usize, sweep: Option<bool>| {
+        let mut lab = deforming_lab_numbered(in_space_order);
+        lab.sim.neighbors.set_force_blocks_count(16).unwrap();
+        if team > 1 {
+            lab.engine_mut().use_team(team).unwrap();
+        }
+        lab.engine_mut().sweep = sweep;
+        lab
+    };
+    let reference = with_threads(1, || {
+        let mut one = lab(true, 1, None);
+        run(&mut one, 300);
+        one
+    });
+    assert!(reference.sim.neighbors.builds >= 3);
+    for team in [2, 3, 4] {
+        for sweep in [None, Some(true), Some(false)] {
+            let mut teamed = lab(true, team, sweep);
+            run(&mut teamed, 300);
+            assert_eq!(
+                checkpoint::digest(&reference),
+                checkpoint::digest(&teamed),
+                "team of {team}, sweep {sweep:?}"
+            );
+            if sweep.is_none() && team == 2 {
+                let mut sim = teamed.sim.clone();
+                assert!(
+                    teamed.engine_mut().sweeps_inner_steps(&mut sim),
+                    "team of {team}: the default sweeps"
+                );
+            }
+        }
+    }
+    let mut random = lab(false, 2, None);
+    run(&mut random, 2);
+    let mut sim = random.sim.clone();
+    assert!(
+        !random.engine_mut().sweeps_inner_steps(&mut sim),
+        "randomly numbered: two passes"
+    );
 }
 
 #[test]

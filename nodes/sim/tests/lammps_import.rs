@@ -111,3 +111,28 @@ fn the_shared_bench_packing_loads_when_present() {
     let z = 2.0 * s.neighbors.contacts() as f64 / 1400.0;
     assert!((2.5..3.1).contains(&z), "z = {z} (LAMMPS reported ~2.76)");
 }
+
+/// Renumbered in space order, every disk keeps its atom id: here the three atoms lie along
+/// the first strip in the order 2, 3, 1.
+#[test]
+fn space_order_renumbers_the_disks_with_their_ids() {
+    let text = GOOD
+        .replace("1 1 1.0 1.5 1.0 1.0 0 1 0 0", "1 1 1.0 1.5 9.0 1.0 0 1 0 0")
+        .replace(
+            "3 1 1.2 1.25 7.5 4.0 0 0 0 0",
+            "3 1 1.2 1.25 7.5 -0.8 0 0 0 0",
+        );
+    let pk = parse(&text, Path::new("x.data"), MassConvention::LammpsFile).unwrap();
+    let ordered = pk.clone().in_space_order().unwrap();
+    assert_eq!(ordered.ids, vec![2, 3, 1]);
+    assert_eq!((ordered.cell.h, ordered.origin), (pk.cell.h, pk.origin));
+    for (k, id) in ordered.ids.iter().enumerate() {
+        let was = pk.ids.iter().position(|i| i == id).unwrap();
+        let (a, b) = (&ordered.particles, &pk.particles);
+        assert_eq!(
+            (a.s[k], a.radius[k], a.mass[k], a.v[k], a.omega[k]),
+            (b.s[was], b.radius[was], b.mass[was], b.v[was], b.omega[was]),
+            "atom {id}"
+        );
+    }
+}

@@ -4,23 +4,31 @@
 //! the block's sums and the bodies its pairs just read are still in the core's caches. The two
 //! passes over the disks' data become one, and on a thread team one job a step instead of two.
 //!
-//! The order is valid, and the bits those of the two passes, because the pairs are sorted by
-//! `i < j` and the ranges follow the blocks:
+//! The order is valid, and the bits those of the two passes, because each range waits for
+//! every block that touches one of its disks ([`SweepFlags`]):
 //!
-//! * the ranges of block `b` hold the disks from its first pair's `i` (rounded down to a
-//!   multiple of 8) up to the next block's; every pair of such a disk, as `i` or as `j`
-//!   (`i < j`), lies in block `b` or before, so the disk's sums are complete, and no block left
-//!   to run reads its body, once the blocks from the first one holding a pair of the range's
-//!   disks up to `b` are done ([`SweepFlags`]);
+//! * once those blocks are done, the range's disks' sums are complete, and no block left to
+//!   run reads their bodies (the ranges of block `b` hold the disks from its first pair's `i`,
+//!   rounded down to a multiple of 8, up to the next block's; the pairs are sorted by `i < j`,
+//!   so every pair of such a disk lies in block `b` or before, and the blocks a range waits
+//!   for are few and near `b` in a spatially ordered packing);
 //! * every disk's arithmetic is its own, and each block adds its pairs into a buffer of its
 //!   own, so the order of blocks and ranges, and which thread runs them, changes no bit.
 //!
-//! On a team, blocks are claimed as parts of [`crate::team::Team::for_each_thread_claiming`];
-//! after each block, its thread runs the ranges that became ready, and at the end every thread
-//! runs the ranges still waiting, as their blocks complete.
+//! On a team, blocks are claimed as parts of [`crate::team::Team::for_each_thread_claiming`].
+//! A range is run by the thread that ran its own block (`b`), whose caches hold the range's
+//! sums and bodies: as soon as they are ready after one of its blocks, or else at the end,
+//! as the other threads' blocks complete. A disk's body thus stays in one core's cache from
+//! step to step; a range run by the other thread took its disks away, and that thread's
+//! first block in the next step, which reads them, then ran 1.7 times as long (measured on 2
+//! vCPUs, BENCHMARKS.md). Each thread runs its share in order but for its last two blocks,
+//! which it swaps ([`block_order`]): the next share's first ranges wait for the share's last
+//! block, and so they can run before the share's end instead of after it.
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use crate::team::share_start;
 
 use super::{
     Accumulated, Body, CellStep, CombineInputs, DriftInputs, Engine, FusedPass, Mat2, PairLoop,
@@ -32,17 +40,19 @@ use crate::neighbors::Pair;
 use crate::params::ContactLaw;
 
 /// The sweeps' bookkeeping: per block, the number of the last sweep that finished it; per
-/// range, of the last sweep that claimed it; and per range, the first block holding a pair of
-/// its disks. Sweep numbers only grow, so nothing is ever reset.
+/// range, the blocks it waits for; and the order of the blocks. Sweep numbers only grow, so
+/// nothing is ever reset.
 #[derive(Debug, Default)]
 pub(super) struct SweepFlags {
     /// Number of the current sweep (the first is 1).
     sweep: u64,
     done: Vec<AtomicU64>,
-    claimed: Vec<AtomicU64>,
-    /// Per range, the first block that holds a pair of one of its disks, and what the list was
-    /// made from: (pair list build count, pairs, disks, force blocks).
-    first_block: ((u64, usize, usize, usize), Vec<usize>),
+    /// Per range, the blocks it waits for ([`range_waits`]), and what they were made from:
+    /// (pair list build count, pairs, disks, force blocks).
+    waits: ((u64, usize, usize, usize), RangeWaits),
+    /// The block each claimed part runs ([`block_order`]), and for how many blocks and
+    /// threads.
+    order: ((usize, usize), Vec<usize>),
 }
 
 impl Clone for SweepFlags {
@@ -53,44 +63,90 @@ impl Clone for SweepFlags {
 }
 
 impl SweepFlags {
-    /// Readies the flags for a new sweep of `blocks` blocks and the ranges `starts` over
-    /// `layout` (made for `key`); returns the sweep's number.
+    /// Readies the flags for a new sweep, on `threads` threads, of the blocks of `layout` (made
+    /// for `key`) and the ranges `starts`; returns the sweep's number.
     fn begin(
         &mut self,
         key: (u64, usize, usize, usize),
         layout: &ForceBlocks,
         starts: &[usize],
+        threads: usize,
     ) -> u64 {
-        let (blocks, ranges) = (layout.blocks(), starts.len() - 1);
-        if self.done.len() != blocks || self.claimed.len() != ranges {
+        let blocks = layout.blocks();
+        if self.done.len() != blocks {
             self.done = (0..blocks).map(|_| AtomicU64::new(0)).collect();
-            self.claimed = (0..ranges).map(|_| AtomicU64::new(0)).collect();
             self.sweep = 0;
         }
-        if self.first_block.0 != key || self.first_block.1.len() != ranges {
-            self.first_block = (key, first_blocks(layout, starts));
+        if self.waits.0 != key || self.waits.1.ranges() + 1 != starts.len() {
+            self.waits = (key, range_waits(layout, starts));
+        }
+        if self.order.0 != (blocks, threads) {
+            self.order = ((blocks, threads), block_order(blocks, threads));
         }
         self.sweep += 1;
         self.sweep
     }
 }
 
-/// Per range of `starts`, the first block of `layout` holding a pair of one of its disks (the
-/// range's own block, `range / (ranges / blocks)`, if none does).
-fn first_blocks(layout: &ForceBlocks, starts: &[usize]) -> Vec<usize> {
+/// Per range, the blocks it waits for: `blocks[starts[r]..starts[r + 1]]`.
+#[derive(Debug, Default)]
+struct RangeWaits {
+    starts: Vec<usize>,
+    blocks: Vec<u32>,
+}
+
+impl RangeWaits {
+    fn ranges(&self) -> usize {
+        self.starts.len().saturating_sub(1)
+    }
+
+    fn of(&self, r: usize) -> &[u32] {
+        &self.blocks[self.starts[r]..self.starts[r + 1]]
+    }
+}
+
+/// Per range of `starts` over `layout`, the blocks that touch one of its disks (every block
+/// that adds into their sums or reads their bodies) and the range's own block, `range /
+/// (ranges / blocks)`, ascending.
+fn range_waits(layout: &ForceBlocks, starts: &[usize]) -> RangeWaits {
     let buffers = layout.buffer_starts();
-    let per_block = (starts.len() - 1) / layout.blocks().max(1);
-    starts
-        .windows(2)
-        .enumerate()
-        .map(|(r, w)| {
-            (w[0]..w[1])
-                .filter_map(|k| layout.entries(k).first())
-                .map(|&e| buffers.partition_point(|&s| s <= e as usize) - 1)
-                .min()
-                .unwrap_or(r / per_block.max(1))
-        })
-        .collect()
+    let per_block = ((starts.len() - 1) / layout.blocks().max(1)).max(1);
+    let mut waits = RangeWaits {
+        starts: vec![0],
+        blocks: Vec::new(),
+    };
+    for (r, w) in starts.windows(2).enumerate() {
+        let mut blocks: Vec<u32> = (w[0]..w[1])
+            .flat_map(|k| layout.entries(k))
+            .map(|&e| (buffers.partition_point(|&s| s <= e as usize) - 1) as u32)
+            .chain(std::iter::once((r / per_block) as u32))
+            .collect();
+        blocks.sort_unstable();
+        blocks.dedup();
+        waits.blocks.extend_from_slice(&blocks);
+        waits.starts.push(waits.blocks.len());
+    }
+    waits
+}
+
+/// The block that the `k`-th claimed part of a sweep of `blocks` blocks runs, for every `k`,
+/// on a team of `threads`: every thread's share ([`share_start`]) in order, but with its last
+/// two blocks swapped. The next share's first ranges wait for the share's last block, which is
+/// thus done one block before the share's end. One thread: the blocks in order.
+pub(super) fn block_order(blocks: usize, threads: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..blocks).collect();
+    if threads > 1 {
+        for t in 0..threads {
+            let (first, end) = (
+                share_start(t, blocks, threads),
+                share_start(t + 1, blocks, threads),
+            );
+            if end >= first + 2 {
+                order.swap(end - 1, end - 2);
+            }
+        }
+    }
+    order
 }
 
 /// What the blocks and ranges of one sweep read and write. Each block writes only its own
@@ -114,8 +170,10 @@ struct Sweep<'a> {
     per_block: usize,
     starts: &'a [usize],
     flags: &'a SweepFlags,
-    /// What each thread of the team reads from the others, to prefetch as it starts.
+    /// What each block reads from other threads, to prefetch while the block before it runs.
     plan: &'a crate::share_plan::SharePlan,
+    /// Threads of the sweep (the team's size, or 1).
+    threads: usize,
     sweep: u64,
     /// Set when a thread panics, so that the others stop waiting.
     abort: AtomicBool,
@@ -132,9 +190,10 @@ struct Sweep<'a> {
 }
 
 // SAFETY: the raw views are written only as the module doc lays out: block `b`'s sums and
-// histories by the one thread that claimed `b`, range `r`'s disks by the one thread that
-// claimed `r`, after every block that reads those disks or writes their sums has released its
-// done flag (acquired before). No location is written by one thread while another reads it.
+// histories by the one thread that claimed `b`, range `r`'s disks by the one thread that ran
+// its own block, after every block that reads those disks or writes their sums has released
+// its done flag (acquired before). No location is written by one thread while another reads
+// it.
 unsafe impl Sync for Sweep<'_> {}
 
 impl Sweep<'_> {
@@ -205,23 +264,37 @@ impl Sweep<'_> {
         out
     }
 
-    /// Whether range `r`'s blocks are all done in this sweep.
+    /// Whether the blocks range `r` waits for are all done in this sweep.
     fn ready(&self, r: usize) -> bool {
-        let own = r / self.per_block;
-        (self.flags.first_block.1[r]..=own)
-            .all(|b| self.flags.done[b].load(Ordering::Acquire) == self.sweep)
+        self.flags
+            .waits
+            .1
+            .of(r)
+            .iter()
+            .all(|&b| self.flags.done[b as usize].load(Ordering::Acquire) == self.sweep)
     }
 
-    /// Claims range `r` for the calling thread if no thread has.
-    fn claim(&self, r: usize) -> bool {
-        let c = &self.flags.claimed[r];
-        c.load(Ordering::Relaxed) != self.sweep
-            && c.swap(self.sweep, Ordering::AcqRel) != self.sweep
+    /// Runs the ranges of `pending` that are ready, and keeps the others.
+    fn run_ready(&self, pending: &mut Vec<usize>, drift: &mut (f64, Option<usize>)) {
+        pending.retain(|&r| {
+            let ready = self.ready(r);
+            if ready {
+                *drift = worst_drift(*drift, self.range(r));
+            }
+            !ready
+        });
     }
 
-    /// One thread's share of the sweep: the blocks `next` hands it, each followed by its ready
-    /// ranges, then every range still waiting as its blocks complete. Returns the worst overlap
-    /// and drift note of what it ran.
+    /// Asks the cache for what block `b` reads from other threads.
+    fn prefetch_for(&self, b: usize) {
+        self.plan
+            .prefetch_block_bodies_raw(b, (self.bodies.cast_const(), self.disks));
+    }
+
+    /// One thread's share of the sweep: the blocks `next` hands it (as claimed parts, run in
+    /// [`block_order`]), each followed by the ranges of its blocks that are ready, then those
+    /// still waiting as the other threads' blocks complete. Returns the worst overlap and
+    /// drift note of what it ran.
     fn run(
         &self,
         me: usize,
@@ -237,39 +310,33 @@ impl Sweep<'_> {
             }
         }
         let _abort = Abort(&self.abort);
-        self.plan.prefetch_raw(
-            me,
-            (self.bodies.cast_const(), self.disks),
-            (self.sums.cast_const(), self.sums_len),
-        );
+        let order = &self.flags.order.1;
+        let blocks = order.len();
+        let own_share =
+            share_start(me, blocks, self.threads)..share_start(me + 1, blocks, self.threads);
         let (mut worst, mut drift) = (WorstOverlap::default(), (0.0, None));
-        while let Some(b) = next() {
+        let mut pending = Vec::with_capacity(4 * self.per_block);
+        let mut first = true;
+        while let Some(k) = next() {
+            let b = order[k];
+            if first {
+                self.prefetch_for(b);
+                first = false;
+            }
+            // the next block of the share, while this one runs
+            if own_share.contains(&k) && own_share.contains(&(k + 1)) {
+                self.prefetch_for(order[k + 1]);
+            }
             worst = worse(worst, self.block(b));
             self.flags.done[b].store(self.sweep, Ordering::Release);
-            for r in b * self.per_block..(b + 1) * self.per_block {
-                if self.ready(r) && self.claim(r) {
-                    drift = worst_drift(drift, self.range(r));
-                }
-            }
+            pending.extend(b * self.per_block..(b + 1) * self.per_block);
+            self.run_ready(&mut pending, &mut drift);
         }
-        let ranges = self.starts.len() - 1;
-        loop {
-            let mut waiting = false;
-            for r in 0..ranges {
-                if self.flags.claimed[r].load(Ordering::Relaxed) == self.sweep {
-                    continue;
-                }
-                if !self.ready(r) {
-                    waiting = true;
-                } else if self.claim(r) {
-                    drift = worst_drift(drift, self.range(r));
-                }
-            }
-            if !waiting || self.abort.load(Ordering::Acquire) {
-                return (worst, drift);
-            }
+        while !pending.is_empty() && !self.abort.load(Ordering::Acquire) {
             std::hint::spin_loop();
+            self.run_ready(&mut pending, &mut drift);
         }
+        (worst, drift)
     }
 }
 
@@ -303,9 +370,10 @@ impl Engine {
             return None;
         }
         self.acc.resize(layout.buffer_len(), Accumulated::default());
+        let threads = self.team_threads().max(1);
         let sweep = self
             .sweep_flags
-            .begin(self.ranges.0, &layout, &self.ranges.1);
+            .begin(self.ranges.0, &layout, &self.ranges.1, threads);
         let p = &mut state.particles;
         let (s, v, omega, force, torque) = (
             p.s.as_mut_ptr(),
@@ -338,6 +406,7 @@ impl Engine {
             starts: &self.ranges.1,
             flags: &self.sweep_flags,
             plan: &self.plan,
+            threads,
             sweep,
             abort: AtomicBool::new(false),
             disks: n,
@@ -369,5 +438,25 @@ impl Engine {
         // the velocities, spins and net forces are now in the bodies and the block sums alone
         self.deferred = true;
         Some(done)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::block_order;
+
+    #[test]
+    fn each_share_runs_in_order_but_its_last_two_blocks_swapped() {
+        assert_eq!(block_order(6, 1), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(block_order(16, 2)[..8], [0, 1, 2, 3, 4, 5, 7, 6]);
+        assert_eq!(block_order(16, 2)[8..], [8, 9, 10, 11, 12, 13, 15, 14]);
+        // shares of 3, 3 and 4 blocks; a share of one block stays as it is
+        assert_eq!(block_order(10, 3), vec![0, 2, 1, 3, 5, 4, 6, 7, 9, 8]);
+        assert_eq!(block_order(3, 3), vec![0, 1, 2]);
+        for (blocks, threads) in [(16, 2), (16, 3), (7, 4), (2, 2)] {
+            let mut seen = block_order(blocks, threads);
+            seen.sort_unstable();
+            assert_eq!(seen, (0..blocks).collect::<Vec<_>>());
+        }
     }
 }

@@ -122,6 +122,12 @@ struct Args {
     /// the CPU has vector units: `--pair-loop scalar` (the same bits).
     #[arg(long, conflicts_with = "pair_loop")]
     scalar_only: bool,
+    /// Numbering of the disks: `space` (renumbered strip by strip after any tiling,
+    /// `dem_sim::space_order`, as LAMMPS sorts its atoms) or `file` (in atom-id order, tiles
+    /// one after the other). Part of the arithmetic (the last bits differ); it decides how
+    /// much of their data the threads of a team share.
+    #[arg(long, default_value = "space", value_parser = ["space", "file"])]
+    order: String,
     /// Tile the packing K x K periodically (N -> K^2 N).
     #[arg(long, default_value_t = 1)]
     replicate: usize,
@@ -164,8 +170,9 @@ struct Args {
     #[arg(long, requires = "paired_blocks", value_parser = parse_pair_loop)]
     against_pair_loop: Option<PairLoop>,
     /// How the inner steps of `Engine::run` run (`Engine::sweep`; all give the same bits):
-    /// `auto` (one sweep over the force blocks on one thread, two passes on several),
-    /// `sweep` (the sweep on a team too) or `two-passes`.
+    /// `auto` (one sweep over the force blocks on one thread, and on a team when the disks
+    /// are numbered in space order; two passes otherwise), `sweep` (the sweep on a team too)
+    /// or `two-passes`.
     #[arg(long, default_value = "auto", value_parser = ["auto", "sweep", "two-passes"])]
     inner_steps: String,
     /// With --paired-blocks: time --threads threads with --inner-steps against --threads
@@ -424,6 +431,7 @@ fn against_replicate(args: &Args, mut small: SimState, l: &Mat2, k: usize) -> Re
         );
     }
     let (particles, cell) = replicate(&small.particles, &small.cell, k)?;
+    let particles = numbered(args, particles, &cell)?;
     let mut big = SimState::new(particles, cell, small.law, small.dt, args.skin)
         .context("building the tiled state")?;
     big.neighbors
@@ -672,10 +680,23 @@ fn replicate(particles: &Particles, cell: &Cell, k: usize) -> Result<(Particles,
     dem_sim::tiling::tile(particles, cell, k).context("--replicate")
 }
 
+/// The disks as `--order` numbers them.
+fn numbered(args: &Args, particles: Particles, cell: &Cell) -> Result<Particles> {
+    if args.order == "file" {
+        return Ok(particles);
+    }
+    let order = dem_sim::space_order::default_strip_order(&particles, cell)
+        .context("numbering the disks in space order")?;
+    particles
+        .renumbered(&order)
+        .context("numbering the disks in space order")
+}
+
 fn load(args: &Args, path: &Path) -> Result<SimState> {
     let packing = lammps::read(path, MassConvention::LammpsFile)
         .with_context(|| format!("loading {}", path.display()))?;
     let (particles, cell) = replicate(&packing.particles, &packing.cell, args.replicate)?;
+    let particles = numbered(args, particles, &cell)?;
     ensure!(!particles.is_empty(), "{} holds no disks", path.display());
     let d = particles.mean_diameter();
     let law = ContactLaw {
@@ -691,8 +712,9 @@ fn load(args: &Args, path: &Path) -> Result<SimState> {
     let est = dem_sim::stability::estimate(&law, m_min);
     let (lx, ly) = cell.heights();
     eprintln!(
-        "packing: {} disks (replicated {k} x {k}), cell {lx:.3} x {ly:.3}, mean diameter {d:.4}, packing fraction {:.4}",
+        "packing: {} disks (replicated {k} x {k}, numbered in {} order), cell {lx:.3} x {ly:.3}, mean diameter {d:.4}, packing fraction {:.4}",
         particles.len(),
+        args.order,
         particles.solid_area() / cell.area(),
         k = args.replicate,
     );
@@ -759,6 +781,17 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         for _ in 0..args.warmup {
             engine.step(&mut state, &l)?;
         }
+        if args.run_steps > 1 {
+            let sweeps = engine.sweeps_inner_steps(&mut state);
+            eprintln!(
+                "inner steps of each run: {}",
+                if sweeps {
+                    "one sweep over the force blocks"
+                } else {
+                    "two passes (force blocks, then disks)"
+                }
+            );
+        }
         let cpu0 = thread_cpu_seconds();
         let rebuilds0 = engine.rebuilds;
         let start = Instant::now();
@@ -802,7 +835,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         args.steps as f64 / rebuilds.max(1) as f64
     );
     println!(
-        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"pair_loop\":\"{}\",\"inner_steps\":\"{}\",\"mu\":{},\"zeta\":{},\"huge_pages\":{},\"digest\":\"{}\"}}",
+        "{{\"particles\":{n},\"steps\":{},\"threads\":{},\"parallel\":\"{}\",\"pinned\":{},\"unbound_threads\":{},\"force_blocks\":{},\"seconds\":{},\"particle_steps_per_s\":{},\"cpu_seconds\":{},\"cpu_particle_steps_per_s\":{},\"contacts_per_particle\":{},\"rebuilds\":{rebuilds},\"run_steps\":{},\"deform\":{},\"pairs_per_particle\":{},\"forces_only\":{},\"pair_loop\":\"{}\",\"inner_steps\":\"{}\",\"mu\":{},\"zeta\":{},\"huge_pages\":{},\"order\":\"{}\",\"digest\":\"{}\"}}",
         args.steps,
         args.threads,
         args.parallel,
@@ -823,6 +856,7 @@ fn bench(args: &Args, path: &Path) -> Result<()> {
         num(args.mu),
         num(args.zeta),
         dem_sim::huge_pages::advice(),
+        args.order,
         dem_sim::checkpoint::digest(&state),
     );
     Ok(())
