@@ -184,7 +184,56 @@ fn a_share_plan_lists_exactly_the_reads_across_threads() {
             "{threads} threads: {i_across} pairs whose first disk another thread integrates"
         );
         assert!(plan.foreign_bodies(threads).is_empty());
+        // per block: the foreign bodies of its own pairs, and together the thread's
+        let per_block = layout.block_pairs();
+        let thread_of = |parts: usize, k: usize| {
+            (0..threads)
+                .find(|&t| k < share_start(t + 1, parts, threads))
+                .unwrap_or(threads - 1)
+        };
+        let ranges = starts.len() - 1;
+        let range_of = |d: usize| starts.partition_point(|&s| s <= d) - 1;
+        let mut union = vec![BTreeSet::new(); threads];
+        for b in 0..layout.blocks() {
+            let t = thread_of(layout.blocks(), b);
+            let foreign: BTreeSet<u32> = sim.neighbors.pairs[b * per_block..]
+                .iter()
+                .take(per_block)
+                .flat_map(|p| [p.i, p.j])
+                .filter(|&d| thread_of(ranges, range_of(d as usize)) != t)
+                .collect();
+            let listed = plan.block_foreign_bodies(b);
+            assert_eq!(listed.len(), foreign.len(), "block {b}: no repeats");
+            assert_eq!(
+                listed.iter().copied().collect::<BTreeSet<u32>>(),
+                foreign,
+                "block {b} of {threads} threads"
+            );
+            union[t].extend(foreign);
+        }
+        for (t, u) in union.iter().enumerate() {
+            assert_eq!(u, &expected[t].0, "thread {t}: the blocks' lists together");
+        }
+        assert!(plan.block_foreign_bodies(layout.blocks()).is_empty());
+        // ranges with a disk whose sums another thread's block writes
+        let buffer = layout.buffer_starts();
+        let across = (0..ranges)
+            .filter(|&r| {
+                (starts[r]..starts[r + 1]).any(|d| {
+                    layout.entries(d).iter().any(|&e| {
+                        let b = (0..layout.blocks())
+                            .find(|&b| buffer[b] <= e as usize && (e as usize) < buffer[b + 1])
+                            .expect("every entry is in a block");
+                        thread_of(layout.blocks(), b) != thread_of(ranges, r)
+                    })
+                })
+            })
+            .count();
+        assert_eq!(plan.ranges_across(), (across, ranges), "{threads} threads");
+        assert!(across > 0);
     }
     let alone = SharePlan::new(list.builds, &list.pairs, n, layout, &starts, 1);
     assert!(alone.foreign_bodies(0).is_empty() && alone.foreign_entries(0).is_empty());
+    assert!(alone.block_foreign_bodies(0).is_empty());
+    assert_eq!(alone.ranges_across(), (0, 0));
 }
