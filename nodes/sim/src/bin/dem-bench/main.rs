@@ -1,6 +1,8 @@
 //! `dem-bench`: throughput of [`Engine::step`] on a packing read from a LAMMPS data file.
 //!
-//! Loads the packing (optionally tiled `K x K` periodically), builds the paper's contact law
+//! Loads the packing (optionally tiled `K x K` periodically), numbers its disks in space
+//! order (`--order space`, the default, [`dem_sim::space_order`]; `--order file` keeps the
+//! atom-id order), builds the paper's contact law
 //! with the given stiffnesses, warms up untimed, then times `--steps` steps in a rayon pool of
 //! `--threads` threads (the engine's persistent team, or the pool itself with
 //! `--parallel rayon`), at rest (`L = 0`) or under a constant axial strain rate (`--deform`).
