@@ -178,8 +178,8 @@ fn a_thread_team_gives_the_same_bits_as_the_pool() {
 
 /// On the packing numbered in space order, with 16 force blocks, teams of 2, 3 and 4 give
 /// the bits of one thread whichever way the inner steps run: each range waits for every block
-/// that touches its disks and is run by the thread that ran its own block, each share with its
-/// last two blocks swapped. The default runs the inner steps of a team of 2 as one sweep
+/// that touches its disks and is run by the thread that ran its own block, each share but the
+/// last with its last two blocks swapped. The default runs the inner steps of a team of 2 as one sweep
 /// there (3 or 4 of the 16 ranges wait for the other thread), and on the fixture's own
 /// (random) numbering as two passes.
 #[test]

@@ -22,8 +22,9 @@
 //! step to step; a range run by the other thread took its disks away, and that thread's
 //! first block in the next step, which reads them, then ran 1.7 times as long (measured on 2
 //! vCPUs, BENCHMARKS.md). Each thread runs its share in order but for its last two blocks,
-//! which it swaps ([`block_order`]): the next share's first ranges wait for the share's last
-//! block, and so they can run before the share's end instead of after it.
+//! which it swaps ([`block_order`]; not in the last share): the next share's first ranges
+//! wait for the share's last block, and so they can run before the share's end instead of
+//! after it.
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -130,13 +131,16 @@ fn range_waits(layout: &ForceBlocks, starts: &[usize]) -> RangeWaits {
 }
 
 /// The block that the `k`-th claimed part of a sweep of `blocks` blocks runs, for every `k`,
-/// on a team of `threads`: every thread's share ([`share_start`]) in order, but with its last
-/// two blocks swapped. The next share's first ranges wait for the share's last block, which is
-/// thus done one block before the share's end. One thread: the blocks in order.
+/// on a team of `threads`: every thread's share ([`share_start`]) in order, but for the last
+/// share with its last two blocks swapped. The next share's first ranges wait for the share's
+/// last block, which is thus done one block before the share's end. No share waits for the
+/// last share's last block (the pairs across the cell's periodic boundary lie in the first
+/// block, with their lower disk numbers), so that share keeps its order and its last ranges
+/// run right after their block. One thread: the blocks in order.
 pub(super) fn block_order(blocks: usize, threads: usize) -> Vec<usize> {
     let mut order: Vec<usize> = (0..blocks).collect();
     if threads > 1 {
-        for t in 0..threads {
+        for t in 0..threads - 1 {
             let (first, end) = (
                 share_start(t, blocks, threads),
                 share_start(t + 1, blocks, threads),
@@ -449,9 +453,9 @@ mod tests {
     fn each_share_runs_in_order_but_its_last_two_blocks_swapped() {
         assert_eq!(block_order(6, 1), vec![0, 1, 2, 3, 4, 5]);
         assert_eq!(block_order(16, 2)[..8], [0, 1, 2, 3, 4, 5, 7, 6]);
-        assert_eq!(block_order(16, 2)[8..], [8, 9, 10, 11, 12, 13, 15, 14]);
+        assert_eq!(block_order(16, 2)[8..], [8, 9, 10, 11, 12, 13, 14, 15]);
         // shares of 3, 3 and 4 blocks; a share of one block stays as it is
-        assert_eq!(block_order(10, 3), vec![0, 2, 1, 3, 5, 4, 6, 7, 9, 8]);
+        assert_eq!(block_order(10, 3), vec![0, 2, 1, 3, 5, 4, 6, 7, 8, 9]);
         assert_eq!(block_order(3, 3), vec![0, 1, 2]);
         for (blocks, threads) in [(16, 2), (16, 3), (7, 4), (2, 2)] {
             let mut seen = block_order(blocks, threads);
