@@ -156,6 +156,12 @@ impl ForceBlocks {
         &self.buffer_start
     }
 
+    /// The block whose buffer holds flat-buffer entry `e` (an entry of [`ForceBlocks::entries`]
+    /// or [`ForceBlocks::slots`]).
+    pub fn block_of_entry(&self, e: u32) -> usize {
+        self.buffer_start.partition_point(|&s| s <= e as usize) - 1
+    }
+
     /// The disks of every block's first pair, `i` of pairs `0, B, 2B, ...` (`B` the pairs per
     /// block): block `b`'s pairs have their first disk `i` in
     /// `first_disks()[b]..=first_disks()[b + 1]` (the list is sorted by `i`).

@@ -105,26 +105,21 @@ impl SharePlan {
             list.sort_unstable();
             list.dedup();
         }
-        let buffer_starts = layout.buffer_starts();
+        // per range, the entries of its disks that another thread's blocks write
         let mut entries = vec![Vec::new(); threads];
-        for (d, &t) in disk_owner.iter().enumerate() {
-            for &e in layout.entries(d) {
-                let b = buffer_starts.partition_point(|&s| s <= e as usize) - 1;
-                if block_owner[b] != t as usize {
-                    entries[t as usize].push(e);
+        let mut ranges_across = 0;
+        for (r, w) in range_starts.windows(2).enumerate() {
+            let t = owner(r, ranges, threads);
+            let before = entries[t].len();
+            for d in w[0]..w[1] {
+                for &e in layout.entries(d) {
+                    if block_owner[layout.block_of_entry(e)] != t {
+                        entries[t].push(e);
+                    }
                 }
             }
+            ranges_across += usize::from(entries[t].len() > before);
         }
-        let ranges_across = range_starts
-            .windows(2)
-            .enumerate()
-            .filter(|(r, w)| {
-                let t = owner(*r, ranges, threads);
-                (w[0]..w[1]).flat_map(|d| layout.entries(d)).any(|&e| {
-                    block_owner[buffer_starts.partition_point(|&s| s <= e as usize) - 1] != t
-                })
-            })
-            .count();
         SharePlan {
             key,
             bodies,

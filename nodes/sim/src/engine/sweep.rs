@@ -110,7 +110,6 @@ impl RangeWaits {
 /// that adds into their sums or reads their bodies) and the range's own block, `range /
 /// (ranges / blocks)`, ascending.
 fn range_waits(layout: &ForceBlocks, starts: &[usize]) -> RangeWaits {
-    let buffers = layout.buffer_starts();
     let per_block = ((starts.len() - 1) / layout.blocks().max(1)).max(1);
     let mut waits = RangeWaits {
         starts: vec![0],
@@ -119,7 +118,7 @@ fn range_waits(layout: &ForceBlocks, starts: &[usize]) -> RangeWaits {
     for (r, w) in starts.windows(2).enumerate() {
         let mut blocks: Vec<u32> = (w[0]..w[1])
             .flat_map(|k| layout.entries(k))
-            .map(|&e| (buffers.partition_point(|&s| s <= e as usize) - 1) as u32)
+            .map(|&e| layout.block_of_entry(e) as u32)
             .chain(std::iter::once((r / per_block) as u32))
             .collect();
         blocks.sort_unstable();
