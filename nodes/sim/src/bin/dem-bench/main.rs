@@ -45,7 +45,9 @@
 //!
 //! `--calibrate-parallel` instead times a trivially parallel compute loop (a sum of square
 //! roots) on 1 thread and on `--threads` threads (all cores if `--threads 1`) and prints the
-//! speed-up, the ceiling against which the engine's own parallel speed-up can be judged.
+//! speed-up, the ceiling against which the engine's own parallel speed-up can be judged. With
+//! `--calibrate-lockstep US` it also times that loop in lock step: steps of `US` microseconds
+//! of 1-thread work, each one job of a team, as the engine's sweep runs.
 //! `--paired-blocks K --calibrate-in-run` times that loop and a second one (chains of 256-bit
 //! fused multiply-adds) in slices between the engine's blocks, in the same minutes, and
 //! prints the engine's speed-up as a share of each loop's (`share_of_sqrt`, `share_of_fma`).
@@ -208,6 +210,17 @@ struct Args {
     /// Elements of the --calibrate-parallel loop.
     #[arg(long, default_value_t = 100_000_000)]
     calibrate_elements: u64,
+    /// With --calibrate-parallel: also time the sum of square roots in lock step, as a
+    /// time-stepping engine runs: steps of this many microseconds of work on 1 thread (120 is
+    /// dense5600's sweep), each step one job of --lockstep-parts parts on a team of --threads
+    /// (pinned with --pin), against the same steps on 1 thread, alternating blocks of 200
+    /// steps for about 2 s of 1-thread work; prints its speed-up and its share of the free
+    /// loop's: the ceiling of an engine that synchronises its threads every step.
+    #[arg(long, requires = "calibrate_parallel", value_name = "MICROSECONDS")]
+    calibrate_lockstep: Option<f64>,
+    /// Parts of each step of --calibrate-lockstep.
+    #[arg(long, default_value_t = 16, requires = "calibrate_lockstep")]
+    lockstep_parts: usize,
 }
 
 /// `Engine::sweep` of an `--inner-steps` value (one of the values clap allows).
@@ -940,19 +953,79 @@ fn calibrate(args: &Args) -> Result<()> {
     }
     let elements = args.calibrate_elements;
     ensure!(elements > 0, "--calibrate-elements must be positive");
+    if let Some(step_us) = args.calibrate_lockstep {
+        ensure!(
+            step_us.is_finite() && (10.0..=100_000.0).contains(&step_us),
+            "--calibrate-lockstep must be between 10 and 100000 microseconds (one step's work on 1 thread), got {step_us}"
+        );
+        ensure!(
+            (1..=4096).contains(&args.lockstep_parts),
+            "--lockstep-parts must be between 1 and 4096, got {}",
+            args.lockstep_parts
+        );
+    }
     let (t1, s1) = best_of_three(parallel_loops::Kernel::Sqrt, 1, elements)?;
     let (tn, sn) = best_of_three(parallel_loops::Kernel::Sqrt, threads, elements)?;
     let speedup = t1 / tn;
     eprintln!(
         "trivially parallel sqrt sum over {elements} elements: 1 thread {t1:.4} s, {threads} threads {tn:.4} s, speed-up {speedup:.3} (sums {s1:.6e}, {sn:.6e})"
     );
+    let lockstep = match args.calibrate_lockstep {
+        Some(step_us) => {
+            let s = lockstep(args, threads, step_us)?;
+            format!(
+                ",\"lockstep_step_us\":{},\"lockstep_parts\":{},\"lockstep_steps\":{},\"lockstep_seconds_1\":{},\"lockstep_seconds_n\":{},\"lockstep_speedup\":{},\"lockstep_share_of_free\":{}",
+                num(step_us),
+                args.lockstep_parts,
+                s.0,
+                num(s.1),
+                num(s.2),
+                num(s.1 / s.2),
+                num(s.1 / s.2 / speedup)
+            )
+        }
+        None => String::new(),
+    };
     println!(
-        "{{\"calibrate\":\"sqrt_sum\",\"elements\":{elements},\"threads\":{threads},\"seconds_1\":{},\"seconds_n\":{},\"speedup\":{}}}",
+        "{{\"calibrate\":\"sqrt_sum\",\"elements\":{elements},\"threads\":{threads},\"seconds_1\":{},\"seconds_n\":{},\"speedup\":{}{lockstep}}}",
         num(t1),
         num(tn),
         num(speedup)
     );
     Ok(())
+}
+
+/// `--calibrate-lockstep`: the sum of square roots in steps of `step_us` microseconds of
+/// 1-thread work, on a team of `threads` and on 1 thread in alternating blocks of 200 steps;
+/// returns the steps each ran and the seconds on 1 thread and on the team.
+fn lockstep(args: &Args, threads: usize, step_us: f64) -> Result<(u64, f64, f64)> {
+    let kernel = parallel_loops::Kernel::Sqrt;
+    let units = kernel
+        .units_for(step_us * 1e-6)
+        .context("sizing the steps of --calibrate-lockstep")?;
+    let team = if args.pin {
+        dem_sim::team::Team::pinned(threads)
+    } else {
+        dem_sim::team::Team::new(threads)
+    }
+    .context("starting the team of --calibrate-lockstep")?;
+    const BLOCK: u64 = 200;
+    let steps = ((2.0 / (step_us * 1e-6)) as u64).div_ceil(BLOCK).max(1) * BLOCK;
+    let shape = (args.lockstep_parts, units, BLOCK);
+    // a first block of each, untimed: the team's threads spinning, the cores awake
+    parallel_loops::lockstep_time(kernel, Some(&team), shape);
+    parallel_loops::lockstep_time(kernel, None, shape);
+    let (mut t1, mut tn) = (0.0, 0.0);
+    for _ in 0..steps / BLOCK {
+        tn += parallel_loops::lockstep_time(kernel, Some(&team), shape).0;
+        t1 += parallel_loops::lockstep_time(kernel, None, shape).0;
+    }
+    eprintln!(
+        "the sqrt sum in lock step ({steps} steps of {step_us} us on 1 thread, {} parts each): 1 thread {t1:.4} s, {threads} threads {tn:.4} s, speed-up {:.3}",
+        args.lockstep_parts,
+        t1 / tn
+    );
+    Ok((steps, t1, tn))
 }
 
 fn main() -> Result<()> {

@@ -94,6 +94,34 @@ impl Kernel {
     }
 }
 
+/// The loop in lock step, as a time-stepping engine runs: `steps` steps of `units` units each,
+/// every step one job of `parts` equal parts on `team` (which returns when all its parts are
+/// done, as the engine's sweep does), or on the calling thread without a team. Returns the
+/// seconds and a value that depends on all the work.
+pub fn lockstep_time(
+    kernel: Kernel,
+    team: Option<&dem_sim::team::Team>,
+    (parts, units, steps): (usize, u64, u64),
+) -> (f64, f64) {
+    let parts = parts.max(1) as u64;
+    let mut sums = vec![0.0f64; parts as usize];
+    let start = Instant::now();
+    for step in 0..steps {
+        let first = step * units;
+        let part = |k: usize, sum: &mut f64| {
+            let k = k as u64;
+            let (a, b) = (units * k / parts, units * (k + 1) / parts);
+            *sum += kernel.work(first + a, b - a);
+        };
+        match team {
+            Some(team) => team.for_each_part(&mut sums, part),
+            None => sums.iter_mut().enumerate().for_each(|(k, s)| part(k, s)),
+        }
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    (seconds, std::hint::black_box(sums.iter().sum()))
+}
+
 /// Eight independent chains `x <- x m + c` of four lanes each, `rounds` times; the sum of
 /// every lane at the end.
 fn fma_chains(rounds: u64, seed: f64) -> f64 {
@@ -193,6 +221,26 @@ mod tests {
                 "{threads} threads: {sum}"
             );
         }
+    }
+
+    #[test]
+    fn the_lockstep_loop_does_every_step_once_on_a_team_as_alone() {
+        let team = dem_sim::team::Team::new(2).expect("a team of 2");
+        for kernel in [Kernel::Sqrt, Kernel::Fma] {
+            let (_, alone) = lockstep_time(kernel, None, (16, 1000, 50));
+            let (_, teamed) = lockstep_time(kernel, Some(&team), (16, 1000, 50));
+            assert_eq!(alone.to_bits(), teamed.to_bits(), "{}", kernel.name());
+        }
+        // the sum of square roots of 0..50000, part by part and step by step
+        let (_, sqrt) = lockstep_time(Kernel::Sqrt, Some(&team), (16, 1000, 50));
+        let whole: f64 = (0..50_000u64).map(|i| (i as f64).sqrt()).sum();
+        assert!(
+            (sqrt - whole).abs() < 1e-9 * whole,
+            "{sqrt} against {whole}"
+        );
+        // one step less is less work
+        let (_, fewer) = lockstep_time(Kernel::Sqrt, Some(&team), (16, 1000, 49));
+        assert!(fewer < sqrt);
     }
 
     #[test]
