@@ -972,16 +972,17 @@ fn calibrate(args: &Args) -> Result<()> {
     );
     let lockstep = match args.calibrate_lockstep {
         Some(step_us) => {
-            let s = lockstep(args, threads, step_us)?;
+            let run = lockstep(args, threads, step_us)?;
+            let lockstep_speedup = run.seconds_1 / run.seconds_n;
             format!(
                 ",\"lockstep_step_us\":{},\"lockstep_parts\":{},\"lockstep_steps\":{},\"lockstep_seconds_1\":{},\"lockstep_seconds_n\":{},\"lockstep_speedup\":{},\"lockstep_share_of_free\":{}",
                 num(step_us),
                 args.lockstep_parts,
-                s.0,
-                num(s.1),
-                num(s.2),
-                num(s.1 / s.2),
-                num(s.1 / s.2 / speedup)
+                run.steps,
+                num(run.seconds_1),
+                num(run.seconds_n),
+                num(lockstep_speedup),
+                num(lockstep_speedup / speedup)
             )
         }
         None => String::new(),
@@ -995,10 +996,17 @@ fn calibrate(args: &Args) -> Result<()> {
     Ok(())
 }
 
+/// What `--calibrate-lockstep` timed: the steps each side ran, and its seconds on 1 thread
+/// and on the team.
+struct LockstepRun {
+    steps: u64,
+    seconds_1: f64,
+    seconds_n: f64,
+}
+
 /// `--calibrate-lockstep`: the sum of square roots in steps of `step_us` microseconds of
-/// 1-thread work, on a team of `threads` and on 1 thread in alternating blocks of 200 steps;
-/// returns the steps each ran and the seconds on 1 thread and on the team.
-fn lockstep(args: &Args, threads: usize, step_us: f64) -> Result<(u64, f64, f64)> {
+/// 1-thread work, on a team of `threads` and on 1 thread in alternating blocks of 200 steps.
+fn lockstep(args: &Args, threads: usize, step_us: f64) -> Result<LockstepRun> {
     let kernel = parallel_loops::Kernel::Sqrt;
     let units = kernel
         .units_for(step_us * 1e-6)
@@ -1025,7 +1033,11 @@ fn lockstep(args: &Args, threads: usize, step_us: f64) -> Result<(u64, f64, f64)
         args.lockstep_parts,
         t1 / tn
     );
-    Ok((steps, t1, tn))
+    Ok(LockstepRun {
+        steps,
+        seconds_1: t1,
+        seconds_n: tn,
+    })
 }
 
 fn main() -> Result<()> {
