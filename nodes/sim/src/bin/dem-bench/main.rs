@@ -1019,7 +1019,11 @@ fn lockstep(args: &Args, threads: usize, step_us: f64) -> Result<LockstepRun> {
     .context("starting the team of --calibrate-lockstep")?;
     const BLOCK: u64 = 200;
     let steps = ((2.0 / (step_us * 1e-6)) as u64).div_ceil(BLOCK).max(1) * BLOCK;
-    let shape = (args.lockstep_parts, units, BLOCK);
+    let shape = parallel_loops::LockstepShape {
+        parts: args.lockstep_parts,
+        units,
+        steps: BLOCK,
+    };
     // a first block of each, untimed: the team's threads spinning, the cores awake
     parallel_loops::lockstep_time(kernel, Some(&team), shape);
     parallel_loops::lockstep_time(kernel, None, shape);

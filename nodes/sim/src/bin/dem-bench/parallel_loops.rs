@@ -94,15 +94,31 @@ impl Kernel {
     }
 }
 
-/// The loop in lock step, as a time-stepping engine runs: `steps` steps of `units` units each,
-/// every step one job of `parts` equal parts on `team` (which returns when all its parts are
-/// done, as the engine's sweep does), or on the calling thread without a team. Returns the
-/// seconds and a value that depends on all the work.
+/// The shape of a lock-step run of a loop ([`lockstep_time`]).
+#[derive(Debug, Clone, Copy)]
+pub struct LockstepShape {
+    /// Equal parts of each step (each one part of the team's job; at least 1 is used).
+    pub parts: usize,
+    /// Units of the loop's work per step ([`Kernel::units_for`]).
+    pub units: u64,
+    /// Steps to run.
+    pub steps: u64,
+}
+
+/// The loop in lock step, as a time-stepping engine runs: `shape.steps` steps of `shape.units`
+/// units each, every step one job of `shape.parts` equal parts on `team` (which returns when
+/// all its parts are done, as the engine's sweep does), or on the calling thread without a
+/// team. Returns the seconds and a value that depends on all the work.
 pub fn lockstep_time(
     kernel: Kernel,
     team: Option<&dem_sim::team::Team>,
-    (parts, units, steps): (usize, u64, u64),
+    shape: LockstepShape,
 ) -> (f64, f64) {
+    let LockstepShape {
+        parts,
+        units,
+        steps,
+    } = shape;
     let parts = parts.max(1) as u64;
     let mut sums = vec![0.0f64; parts as usize];
     let start = Instant::now();
@@ -223,23 +239,32 @@ mod tests {
         }
     }
 
+    /// Steps of 1000 units in 16 parts.
+    fn shape(steps: u64) -> LockstepShape {
+        LockstepShape {
+            parts: 16,
+            units: 1000,
+            steps,
+        }
+    }
+
     #[test]
     fn the_lockstep_loop_does_every_step_once_on_a_team_as_alone() {
         let team = dem_sim::team::Team::new(2).expect("a team of 2");
         for kernel in [Kernel::Sqrt, Kernel::Fma] {
-            let (_, alone) = lockstep_time(kernel, None, (16, 1000, 50));
-            let (_, teamed) = lockstep_time(kernel, Some(&team), (16, 1000, 50));
+            let (_, alone) = lockstep_time(kernel, None, shape(50));
+            let (_, teamed) = lockstep_time(kernel, Some(&team), shape(50));
             assert_eq!(alone.to_bits(), teamed.to_bits(), "{}", kernel.name());
         }
         // the sum of square roots of 0..50000, part by part and step by step
-        let (_, sqrt) = lockstep_time(Kernel::Sqrt, Some(&team), (16, 1000, 50));
+        let (_, sqrt) = lockstep_time(Kernel::Sqrt, Some(&team), shape(50));
         let whole: f64 = (0..50_000u64).map(|i| (i as f64).sqrt()).sum();
         assert!(
             (sqrt - whole).abs() < 1e-9 * whole,
             "{sqrt} against {whole}"
         );
         // one step less is less work
-        let (_, fewer) = lockstep_time(Kernel::Sqrt, Some(&team), (16, 1000, 49));
+        let (_, fewer) = lockstep_time(Kernel::Sqrt, Some(&team), shape(49));
         assert!(fewer < sqrt);
     }
 
